@@ -1,0 +1,177 @@
+"""Command line: parses options, shows progress, calls one function per command (see paintcam.job).
+
+Every user mistake ends in one line, ``paintcam: error: ...``, and a non-zero exit (2: bad input,
+3: does not fit this machine); never a traceback.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .errors import PaintcamError
+from .planner import SOLVERS, STRATEGIES, PlanSettings
+
+__all__ = ["main", "cli"]
+
+
+def _parse_strokes(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise click.BadParameter(f"expected comma-separated diameters in mm such as 81,27,9, not '{text}'",
+                                 param_hint="'--strokes-mm'") from None
+    if not values:
+        raise click.BadParameter("give at least one diameter (mm)", param_hint="'--strokes-mm'")
+    return values
+
+
+class _Bar:
+    """A rich progress bar on stderr, fed by the core's ``progress(what, fraction)`` callback."""
+
+    def __init__(self, title: str, quiet: bool):
+        self.quiet = quiet or not sys.stderr.isatty()
+        self.title = title
+        self._last = ""
+
+    def __enter__(self):
+        if self.quiet:
+            return self
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self._progress = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                                  TimeElapsedColumn(), transient=False)
+        self._progress.__enter__()
+        self._task = self._progress.add_task(self.title, total=1.0)
+        return self
+
+    def __call__(self, what: str, fraction: float) -> None:
+        if self.quiet:
+            return
+        self._progress.update(self._task, completed=min(max(fraction, 0.0), 1.0),
+                              description=f"{self.title}: {what}")
+
+    def __exit__(self, *exc):
+        if not self.quiet:
+            self._progress.__exit__(*exc)
+        return False
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(__version__, prog_name="paintcam")
+def cli() -> None:
+    """paintcam: turn a gray-scale picture into spray-painting robot programs.
+
+    Units everywhere: lengths in mm, times in s, speeds in mm/s. The canvas frame has its origin at the
+    picture's bottom-left corner, +X right, +Y up.
+    """
+
+
+@cli.command("plan")
+@click.argument("image", type=click.Path(path_type=Path, dir_okay=True))
+@click.option("-o", "--out", "out_dir", required=True, type=click.Path(path_type=Path),
+              help="Job folder to write (created if missing; files in it are replaced).")
+@click.option("--width-mm", type=float, default=None,
+              help="Canvas width in mm; the height follows the picture's aspect ratio. "
+                   "[default: 1 mm per image pixel]")
+@click.option("--px-per-mm", type=float, default=1.0, show_default=True,
+              help="Simulation grid density, pixels per mm. Memory grows with its square.")
+@click.option("--spray", default="paper-2015", show_default=True,
+              help="Spray profile: a name under calibration/ or the path of a profile .toml.")
+@click.option("--strokes-mm", default="81,27,9", show_default=True,
+              help="Stroke diameters in mm (twice the truncation radius), largest first, comma-separated.")
+@click.option("--vmax-mm-s", type=float, default=1000.0, show_default=True,
+              help="Speed limit of the gun along the path, mm/s. Sets the shortest dwell per point.")
+@click.option("--strategy", type=click.Choice(STRATEGIES), default="layered", show_default=True,
+              help="layered: strokes of decreasing size over offset rings. raster: printer-like "
+                   "serpentine lines at the smallest stroke (the paper's comparator).")
+@click.option("--solver", type=click.Choice(SOLVERS), default="paper", show_default=True,
+              help="Dwell-time solver. paper: critical points, least squares, over-paint refinement.")
+@click.option("--max-passes", type=click.IntRange(1, 10), default=PlanSettings.max_passes, show_default=True,
+              help="Sub-iterations per layer, while regions at that stroke size remain.")
+@click.option("--compare-raster", is_flag=True,
+              help="Also plan the raster baseline and report the paint-time ratio (doubles the work).")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
+def plan_cmd(image: Path, out_dir: Path, width_mm: float | None, px_per_mm: float, spray: str,
+             strokes_mm: str, vmax_mm_s: float, strategy: str, solver: str, max_passes: int,
+             compare_raster: bool, quiet: bool) -> None:
+    """Plan IMAGE (PNG, JPEG or TIFF; 8/16-bit; gray, RGB or RGBA on white) into layered tool-paths.
+
+    Writes to the job folder: report.json (paint time in s, quality, per-layer figures), plan.npz (paths
+    in mm, dwell in s per point; see docs/plan-format.md), target.png (16-bit, value/65535 = target
+    intensity), preview.png (the simulated canvas), canvas_layerN.png, paths_layerN.png, layers.png
+    and speed_profile.png.
+    """
+    from .job import plan_job
+
+    settings = PlanSettings(strokes_mm=_parse_strokes(strokes_mm), vmax_mm_s=vmax_mm_s, strategy=strategy,
+                            solver=solver, max_passes=max_passes)
+    with _Bar("planning", quiet) as bar:
+        report = plan_job(image, out_dir, settings, spray=spray, width_mm=width_mm, px_per_mm=px_per_mm,
+                          compare_raster=compare_raster, progress=bar)
+    if not quiet:
+        _summary(report, out_dir)
+
+
+def _summary(report: dict, out_dir: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    c = report["canvas"]
+    table = Table(title=f"{report['strategy']} plan, {c['width_mm']:g} x {c['height_mm']:g} mm canvas "
+                        f"at {c['px_per_mm']:g} px/mm")
+    for col in ("layer", "stroke (mm)", "standoff (mm)", "paths", "path (m)", "paint (s)", "passes"):
+        table.add_column(col, justify="right")
+    for k, layer in enumerate(report["layers"], start=1):
+        table.add_row(str(k), f"{layer['diameter_mm']:g}", f"{layer['standoff_mm']:.0f}", str(layer["paths"]),
+                      f"{layer['path_length_mm'] / 1000:,.1f}", f"{layer['paint_time_s']:,.0f}", str(layer["passes"]))
+    console.print(table)
+    q = report["quality"]
+    console.print(f"paint time {report['paint_time_s']:,.0f} s (+ travel ~{report['travel_time_s_at_vmax']:,.0f} s)"
+                  f" | RMSE {q['rmse']:.4f}  SSIM {q['ssim']:.3f}  over-paint {100 * q['overpaint_fraction']:.2f} %"
+                  f" | compute {report['compute_s']:.1f} s")
+    base = report.get("raster_baseline")
+    if base:
+        ratio = base["paint_time_ratio"]
+        console.print(f"raster baseline: {base['paint_time_s']:,.0f} s, RMSE {base['quality']['rmse']:.4f}"
+                      f"; ratio {ratio:.3f}" if ratio is not None else "raster baseline: nothing to paint")
+    for msg in report["messages"]:
+        console.print(f"note: {msg}")
+    console.print(f"job folder: {out_dir}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: one readable line and a non-zero exit for every user mistake."""
+    try:
+        rv = cli.main(args=argv, prog_name="paintcam", standalone_mode=False)
+        return rv if isinstance(rv, int) else 0
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except click.Abort:
+        click.echo("paintcam: interrupted", err=True)
+        return 130
+    except click.ClickException as exc:
+        click.echo(f"paintcam: error: {exc.format_message()}", err=True)
+        return 2
+    except PaintcamError as exc:
+        click.echo(f"paintcam: error: {exc}", err=True)
+        return exc.exit_code
+    except MemoryError:
+        click.echo("paintcam: error: out of memory; lower --width-mm or --px-per-mm", err=True)
+        return 3
+    except OSError as exc:
+        click.echo(f"paintcam: error: {exc.filename or ''}: {exc.strerror or exc}", err=True)
+        return 4
+
+
+def _entry() -> None:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    _entry()

@@ -1,0 +1,280 @@
+"""Stage 2a: iteration target image (ITI) -> tool-paths for one stroke size.
+
+Region rule (documented in docs/method.md): a stroke of ink rate ``q`` (intensity * mm^2 / s) on rings spaced
+``s`` mm, moving at the speed limit ``vmax``, lays at least ``q / (s * vmax)`` intensity: it cannot lay less.
+A layer therefore paints where the ITI is at least ``max(q / (s * vmax), 1/255)``, after a morphological
+opening with the stroke's disk, which removes every detail the stroke is too large for.
+
+Rings: the region's contours (OpenCV, with hierarchy) offset inward with pyclipper, pocket-style, the first
+ring half a spacing inside the edge and then every ``s`` until nothing is left. The rings of one connected
+inset region form a *component*; components nest (every component lies inside one of the level above), and
+they are visited depth-first, nearest first, each ring starting at its point nearest to the last position.
+All coordinates here are continuous pixel coordinates (column, row), canvas frame, pixel centres at integers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pyclipper
+
+__all__ = ["Toolpath", "min_fill", "region_mask", "pocket_paths", "raster_paths", "resample_closed"]
+
+_SCALE = 256.0  # pyclipper works on integers: 1/256 px resolution
+
+
+@dataclass(frozen=True)
+class Toolpath:
+    """Several paths, concatenated. Path ``p`` is ``xy[offsets[p]:offsets[p+1]]``.
+
+    ``xy``: (n, 2) float64 points, in the unit of whoever made it (px inside the planner, mm in a Plan).
+    ``closed[p]``: the path returns from its last point to its first (a ring) while spraying.
+    """
+
+    xy: np.ndarray
+    offsets: np.ndarray
+    closed: np.ndarray
+
+    @staticmethod
+    def from_paths(paths: list[np.ndarray], closed: list[bool]) -> Toolpath:
+        lengths = [len(p) for p in paths]
+        offsets = np.zeros(len(paths) + 1, dtype=np.int64)
+        np.cumsum(lengths, out=offsets[1:])
+        xy = np.concatenate(paths).astype(np.float64) if paths else np.zeros((0, 2))
+        return Toolpath(xy, offsets, np.asarray(closed, dtype=bool))
+
+    @property
+    def n_paths(self) -> int:
+        return len(self.offsets) - 1
+
+    def __len__(self) -> int:
+        return len(self.xy)
+
+    def path(self, p: int) -> np.ndarray:
+        return self.xy[self.offsets[p]:self.offsets[p + 1]]
+
+    def scaled(self, factor: float, shift: float = 0.0) -> Toolpath:
+        return Toolpath(self.xy * factor + shift, self.offsets, self.closed)
+
+    def step_lengths(self) -> np.ndarray:
+        """Arc length each point stands for (n,): half the segments to its neighbours along its path."""
+        ds = np.zeros(len(self.xy))
+        for p in range(self.n_paths):
+            a, b = self.offsets[p], self.offsets[p + 1]
+            pts = self.xy[a:b]
+            if len(pts) < 2:
+                continue
+            seg = np.hypot(*np.diff(pts, axis=0).T)
+            half = np.zeros(len(pts))
+            half[:-1] += seg / 2
+            half[1:] += seg / 2
+            if self.closed[p]:
+                close = float(np.hypot(*(pts[0] - pts[-1])))
+                half[0] += close / 2
+                half[-1] += close / 2
+            ds[a:b] = half
+        return ds
+
+    def path_lengths(self) -> np.ndarray:
+        """Length of each path (P,), the closing segment of a ring included."""
+        return np.add.reduceat(self.step_lengths(), self.offsets[:-1]) if len(self.xy) else np.zeros(0)
+
+    def travel_length(self, start: np.ndarray | None = None) -> float:
+        """Length of the spray-off moves between consecutive paths (and from ``start`` to the first)."""
+        if self.n_paths == 0:
+            return 0.0
+        firsts = self.xy[self.offsets[:-1]]
+        lasts = np.where(self.closed[:, None], firsts, self.xy[self.offsets[1:] - 1])
+        total = float(np.hypot(*(firsts[1:] - lasts[:-1]).T).sum())
+        if start is not None:
+            total += float(np.hypot(*(firsts[0] - start)))
+        return total
+
+
+def min_fill(ink_rate: float, spacing: float, vmax: float) -> float:
+    """Least intensity a layer lays on rings ``spacing`` apart at speed ``vmax`` (consistent units)."""
+    return ink_rate / (spacing * vmax)
+
+
+def disk(diameter_px: float) -> np.ndarray:
+    size = max(1, int(round(diameter_px)))
+    size += 1 - size % 2
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+
+
+def region_mask(iti: np.ndarray, threshold: float, opening_diameter_px: float | None) -> np.ndarray:
+    """uint8 mask (1 = paint) of ``iti >= threshold``, opened with a disk of ``opening_diameter_px``."""
+    mask = (iti >= threshold).astype(np.uint8)
+    if opening_diameter_px and opening_diameter_px > 1.5:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, disk(opening_diameter_px), borderType=cv2.BORDER_CONSTANT,
+                                borderValue=0)
+    return mask
+
+
+def resample_closed(ring: np.ndarray, step: float) -> np.ndarray:
+    """Points at equal arc-length steps of at most ``step`` around the closed polygon ``ring`` (m, 2)."""
+    closed = np.vstack([ring, ring[:1]])
+    seg = np.hypot(*np.diff(closed, axis=0).T)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    length = cum[-1]
+    n = max(1, int(math.ceil(length / step - 1e-9)))
+    if n == 1:
+        return ring.mean(axis=0, keepdims=True)
+    s = np.arange(n) * (length / n)
+    return np.column_stack([np.interp(s, cum, closed[:, 0]), np.interp(s, cum, closed[:, 1])])
+
+
+def _resample_open(a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
+    length = float(np.hypot(*(b - a)))
+    if length < 1e-12:
+        return a[None, :].copy()
+    n = max(1, int(math.ceil(length / step - 1e-9)))
+    f = np.linspace(0.0, 1.0, n + 1)[:, None]
+    return a[None, :] * (1 - f) + b[None, :] * f
+
+
+def _rotate_to_nearest(ring: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    k = int(np.argmin(np.hypot(ring[:, 0] - pos[0], ring[:, 1] - pos[1])))
+    return np.roll(ring, -k, axis=0)
+
+
+def _nearest(rings: list[np.ndarray], pos: np.ndarray) -> int:
+    """Index of the ring nearest ``pos``, judged on up to 16 vertices of each: enough to choose a visit."""
+    probes = [r[:: max(1, len(r) // 16)] for r in rings]
+    owner = np.repeat(np.arange(len(rings)), [len(p) for p in probes])
+    pts = np.concatenate(probes)
+    return int(owner[np.argmin(np.hypot(pts[:, 0] - pos[0], pts[:, 1] - pos[1]))])
+
+
+@dataclass
+class _Component:
+    rings: list[np.ndarray]          # outer first, then holes; float px
+    children: list[_Component]
+
+
+def _contours(mask: np.ndarray) -> list[list[tuple[int, int]]]:
+    """Region boundaries for pyclipper: outer contours positively oriented, holes negatively."""
+    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    paths = []
+    for c, h in zip(contours, hierarchy[0] if hierarchy is not None else []):
+        pts = [(int(p[0][0] * _SCALE), int(p[0][1] * _SCALE)) for p in c]
+        if len(pts) < 3:  # a 1- or 2-pixel sliver: a tiny square around it, so that offsets see it
+            x, y = pts[0]
+            r = int(0.5 * _SCALE)
+            pts = [(x - r, y - r), (x + r, y - r), (x + r, y + r), (x - r, y + r)]
+        outer = h[3] < 0
+        if pyclipper.Orientation(pts) != outer:
+            pts.reverse()
+        paths.append(pts)
+    return paths
+
+
+def _level_components(tree: pyclipper.PyPolyNode) -> list[_Component]:
+    comps: list[_Component] = []
+    stack = list(tree.Childs)
+    while stack:
+        node = stack.pop()
+        if node.IsHole:
+            continue
+        rings = [np.asarray(node.Contour, dtype=np.float64) / _SCALE]
+        for hole in node.Childs:
+            rings.append(np.asarray(hole.Contour, dtype=np.float64) / _SCALE)
+            stack.extend(hole.Childs)  # islands inside the hole are components of their own
+        comps.append(_Component([r for r in rings if len(r) >= 3], []))
+    return [c for c in comps if c.rings]
+
+
+def _label_map(comps: list[_Component], shape: tuple[int, int]) -> np.ndarray:
+    labels = np.zeros(shape, dtype=np.int32)
+    for k, comp in enumerate(comps, start=1):
+        outer = np.round(comp.rings[0] * 4).astype(np.int32)
+        cv2.fillPoly(labels, [outer], k, shift=2)
+        holes = [np.round(r * 4).astype(np.int32) for r in comp.rings[1:]]
+        if holes:
+            cv2.fillPoly(labels, holes, 0, shift=2)
+    return labels
+
+
+def pocket_paths(mask: np.ndarray, spacing_px: float, step_px: float,
+                 start: np.ndarray | None = None) -> Toolpath:
+    """Pocket-style offset rings over ``mask`` (uint8), resampled at <= ``step_px``, in visiting order."""
+    if not mask.any():
+        return Toolpath.from_paths([], [])
+    contours = _contours(mask)
+    offsetter = pyclipper.PyclipperOffset()
+    offsetter.ArcTolerance = 0.1 * _SCALE
+    offsetter.AddPaths(contours, pyclipper.JT_ROUND, pyclipper.ET_CLOSEDPOLYGON)
+    # Contours run through boundary pixel centres: the region's edge is half a pixel farther out.
+    levels: list[list[_Component]] = []
+    inset = 0.5 * spacing_px - 0.5
+    while True:
+        comps = _level_components(offsetter.Execute2(-max(inset, 0.0) * _SCALE))
+        if not comps:
+            break
+        levels.append(comps)
+        inset += spacing_px
+    for upper, lower in zip(levels, levels[1:]):
+        labels = _label_map(upper, mask.shape)
+        h, w = mask.shape
+        for comp in lower:
+            probe = comp.rings[0]
+            ij = np.clip(np.round(probe).astype(int), 0, [w - 1, h - 1])
+            hits = labels[ij[:, 1], ij[:, 0]]
+            hits = hits[hits > 0]
+            parent = upper[int(np.bincount(hits).argmax()) - 1] if len(hits) else None
+            if parent is None:  # numerically on no parent (cannot happen for exact offsets): make it a root
+                levels[0].append(comp)
+            else:
+                parent.children.append(comp)
+    paths: list[np.ndarray] = []
+    pos = np.zeros(2) if start is None else np.asarray(start, dtype=np.float64)
+
+    pending: list[list[_Component]] = [list(levels[0])] if levels else []
+    while pending:
+        siblings = pending[-1]
+        if not siblings:
+            pending.pop()
+            continue
+        comp = siblings.pop(_nearest([c.rings[0] for c in siblings], pos))
+        rings = [resample_closed(r, step_px) for r in comp.rings]
+        outer, holes = rings[0], rings[1:]
+        paths.append(_rotate_to_nearest(outer, pos))
+        pos = paths[-1][0]
+        while holes:
+            k = _nearest(holes, pos)
+            paths.append(_rotate_to_nearest(holes.pop(k), pos))
+            pos = paths[-1][0]
+        if comp.children:
+            pending.append(list(comp.children))
+    return Toolpath.from_paths(paths, [True] * len(paths))
+
+
+def raster_paths(mask: np.ndarray, spacing_px: float, step_px: float) -> Toolpath:
+    """Serpentine lines ``spacing_px`` apart over ``mask``: one open path per run of painted columns.
+
+    A line at row ``y`` covers the pixel rows within half a spacing of it; it sprays over every column in
+    which any of those pixels is to be painted, and travels (spray off) across the gaps.
+    """
+    h, w = mask.shape
+    paths: list[np.ndarray] = []
+    y = 0.5 * spacing_px - 0.5
+    forward = True
+    while y - 0.5 * spacing_px < h - 0.5:
+        lo = max(0, int(math.ceil(y - 0.5 * spacing_px)))
+        hi = min(h, int(math.ceil(y + 0.5 * spacing_px)))
+        yy = min(max(y, 0.0), h - 1.0)
+        if hi > lo:
+            cover = mask[lo:hi].any(axis=0).astype(np.int8)
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], cover, [0]])))
+            runs = list(zip(edges[::2], edges[1::2] - 1))
+            if not forward:
+                runs = [(b, a) for a, b in reversed(runs)]
+            for a, b in runs:
+                paths.append(_resample_open(np.array([a, yy], float), np.array([b, yy], float), step_px))
+            if runs:
+                forward = not forward
+        y += spacing_px
+    return Toolpath.from_paths(paths, [False] * len(paths))

@@ -1,0 +1,77 @@
+"""The plan file, ``plan.npz``: what later stages (motion, post-processors, verify) read back.
+
+A NumPy ``.npz`` archive (``numpy.load``) with these entries; lengths in mm, times in s, canvas frame
+(origin bottom-left, +X right, +Y up):
+
+``format``            str, ``"paintcam-plan/1"``
+``meta``              str, JSON: ``canvas {width_px, height_px, px_per_mm}``, ``spray``, ``settings``,
+                      ``layers[] {sigma_mm, peak_rate_per_s, truncation_sigma, standoff_mm, passes,
+                      spacing_mm, threshold}``
+``layerK_xy_mm``      float64 (n, 2): path points of layer K (1-based), in painting order
+``layerK_dwell_s``    float64 (n,): dwell at each point; the speed there is ``ds / dwell``
+``layerK_offsets``    int64 (paths + 1,): path p is points ``offsets[p]`` to ``offsets[p+1] - 1``
+``layerK_closed``     bool (paths,): path p is a ring, sprayed back from its last point to its first
+
+Between paths the spray is off (travel). ``ds`` of a point is half the distance to each neighbour on its
+path (:meth:`paintcam.paths.Toolpath.step_lengths`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .jobio import write_npz
+from .paths import Toolpath
+from .planner import Layer, Plan, PlanSettings
+from .spray import Stroke
+
+__all__ = ["FORMAT", "write_plan", "read_plan"]
+
+FORMAT = "paintcam-plan/1"
+
+
+def write_plan(path: str | Path, plan: Plan) -> Path:
+    meta = {
+        "canvas": {"width_px": plan.width_px, "height_px": plan.height_px, "px_per_mm": plan.px_per_mm},
+        "spray": plan.spray_name,
+        "settings": asdict(plan.settings),
+        "layers": [
+            {**asdict(layer.stroke), "passes": layer.passes, "spacing_mm": layer.spacing_mm,
+             "threshold": layer.threshold}
+            for layer in plan.layers
+        ],
+    }
+    arrays: dict[str, np.ndarray] = {"format": np.array(FORMAT), "meta": np.array(json.dumps(meta))}
+    for k, layer in enumerate(plan.layers, start=1):
+        arrays[f"layer{k}_xy_mm"] = layer.paths.xy
+        arrays[f"layer{k}_dwell_s"] = np.asarray(layer.dwell_s, dtype=np.float64)
+        arrays[f"layer{k}_offsets"] = layer.paths.offsets
+        arrays[f"layer{k}_closed"] = layer.paths.closed
+    return write_npz(path, arrays)
+
+
+def read_plan(path: str | Path) -> Plan:
+    """Read a plan written by :func:`write_plan`; raises :class:`InputError` if it is not one."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "format" not in z or str(z["format"]) != FORMAT:
+                raise InputError(f"plan '{path}': not a {FORMAT} file")
+            meta = json.loads(str(z["meta"]))
+            layers = []
+            for k, lm in enumerate(meta["layers"], start=1):
+                stroke = Stroke(lm["sigma_mm"], lm["peak_rate_per_s"], lm["truncation_sigma"], lm["standoff_mm"])
+                paths = Toolpath(z[f"layer{k}_xy_mm"], z[f"layer{k}_offsets"], z[f"layer{k}_closed"])
+                layers.append(Layer(stroke, paths, z[f"layer{k}_dwell_s"], lm["passes"], lm["spacing_mm"],
+                                    lm["threshold"]))
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"plan '{path}': cannot be read ({exc})") from None
+    settings = dict(meta["settings"])
+    settings["strokes_mm"] = tuple(settings["strokes_mm"])
+    c = meta["canvas"]
+    return Plan(c["width_px"], c["height_px"], c["px_per_mm"], tuple(layers), PlanSettings(**settings),
+                meta["spray"])

@@ -1,0 +1,100 @@
+"""Pictures for the job folder (matplotlib, no screen): layers, tool-paths, speed profiles.
+
+Every picture shows the canvas the way it hangs on the wall: +Y up, mm on the axes, paint dark.
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+
+from .planner import Plan  # noqa: E402
+
+__all__ = ["to_gray8", "to_gray16", "layers_figure", "paths_figure", "speed_figure"]
+
+
+def to_gray8(intensity: np.ndarray) -> np.ndarray:
+    """Canvas-frame intensity -> 8-bit gray image, row 0 = top (paint is dark)."""
+    return np.flipud(np.round((1.0 - np.clip(intensity, 0, 1)) * 255)).astype(np.uint8)
+
+
+def to_gray16(intensity: np.ndarray) -> np.ndarray:
+    """Canvas-frame intensity -> 16-bit image whose value / 65535 is the intensity, row 0 = top."""
+    return np.flipud(np.round(np.clip(intensity, 0, 1) * 65535)).astype(np.uint16)
+
+
+def _show(ax, intensity: np.ndarray, plan: Plan, title: str, alpha: float = 1.0) -> None:
+    extent = (0, plan.width_px / plan.px_per_mm, 0, plan.height_px / plan.px_per_mm)
+    ax.imshow(1.0 - intensity, cmap="gray", vmin=0, vmax=1, origin="lower", extent=extent, alpha=alpha,
+              interpolation="antialiased")
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("x (mm)", fontsize=8)
+    ax.set_ylabel("y (mm)", fontsize=8)
+    ax.tick_params(labelsize=7)
+
+
+def layers_figure(plan: Plan, target: np.ndarray, canvases: list[np.ndarray]):
+    """Target, then the simulated canvas after each layer (the paper's Fig. 13)."""
+    n = len(canvases) + 1
+    fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.6), dpi=110, squeeze=False)
+    _show(axes[0, 0], target, plan, "target")
+    for ax, layer, canvas, k in zip(axes[0, 1:], plan.layers, canvases, range(1, n)):
+        _show(ax, canvas, plan, f"after layer {k}: {layer.stroke.diameter_mm:g} mm\n"
+                                f"{layer.paint_time_s:,.0f} s paint")
+    fig.tight_layout()
+    return fig
+
+
+def paths_figure(plan: Plan, k: int, iti: np.ndarray):
+    """Layer ``k`` (0-based): its rings over the ITI it was given, coloured by speed (the paper's Fig. 11)."""
+    layer = plan.layers[k]
+    fig, ax = plt.subplots(figsize=(7, 7 * plan.height_px / plan.width_px + 0.6), dpi=110)
+    _show(ax, iti, plan, f"layer {k + 1}: {layer.stroke.diameter_mm:g} mm stroke, standoff "
+                         f"{layer.stroke.standoff_mm:.0f} mm, {layer.paths.n_paths} paths, "
+                         f"{layer.path_length_mm / 1000:,.1f} m", alpha=0.5)
+    speed = layer.speed_mm_s()
+    segs, colours = [], []
+    for p in range(layer.paths.n_paths):
+        a, b = layer.paths.offsets[p], layer.paths.offsets[p + 1]
+        pts = layer.paths.xy[a:b]
+        if layer.paths.closed[p] and len(pts) > 2:
+            pts = np.vstack([pts, pts[:1]])
+            sp = np.append(speed[a:b], speed[a])
+        else:
+            sp = speed[a:b]
+        if len(pts) < 2:
+            continue
+        segs.append(np.stack([pts[:-1], pts[1:]], axis=1))
+        colours.append(0.5 * (sp[:-1] + sp[1:]))
+    if segs:
+        lc = LineCollection(np.concatenate(segs), array=np.concatenate(colours), cmap="viridis",
+                            linewidths=0.6, norm=plt.Normalize(0, plan.settings.vmax_mm_s))
+        ax.add_collection(lc)
+        fig.colorbar(lc, ax=ax, fraction=0.04, pad=0.02).set_label("speed (mm/s)", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def speed_figure(plan: Plan):
+    """Speed along the path, per layer, against the cumulative painted length (the paper's Fig. 12)."""
+    n = max(1, len(plan.layers))
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.2 * n + 0.4), dpi=110, squeeze=False)
+    for ax, layer, k in zip(axes[:, 0], plan.layers, range(1, n + 1)):
+        ds = layer.paths.step_lengths()
+        s_m = np.cumsum(ds) / 1000.0
+        ax.plot(s_m, layer.speed_mm_s(), lw=0.4, color="tab:blue")
+        ax.axhline(plan.settings.vmax_mm_s, color="tab:red", lw=0.8, ls="--", label="speed limit")
+        ax.set_ylabel("speed (mm/s)", fontsize=8)
+        ax.set_title(f"layer {k}: {layer.stroke.diameter_mm:g} mm, {layer.paint_time_s:,.0f} s paint, "
+                     f"median {np.median(layer.speed_mm_s()) if len(ds) else 0:,.0f} mm/s", fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.set_ylim(0, plan.settings.vmax_mm_s * 1.08)
+        ax.legend(fontsize=7, loc="lower right")
+    axes[-1, 0].set_xlabel("painted path length (m)", fontsize=8)
+    fig.tight_layout()
+    return fig

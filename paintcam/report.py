@@ -1,0 +1,62 @@
+"""The job's ``report.json``: figures in the units of DESIGN.md §4."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .canvas import quality
+from .planner import Plan
+
+__all__ = ["plan_report"]
+
+
+def _layer_entry(plan: Plan, k: int) -> dict[str, Any]:
+    layer = plan.layers[k]
+    speed = layer.speed_mm_s()
+    return {
+        "diameter_mm": layer.stroke.diameter_mm,
+        "sigma_mm": layer.stroke.sigma_mm,
+        "standoff_mm": layer.stroke.standoff_mm,
+        "peak_rate_per_s": layer.stroke.peak_rate_per_s,
+        "truncation_sigma": layer.stroke.truncation_sigma,
+        "path_length_mm": layer.path_length_mm,
+        "paint_time_s": layer.paint_time_s,
+        "paths": layer.paths.n_paths,
+        "points": len(layer.paths),
+        "passes": layer.passes,
+        "spacing_mm": layer.spacing_mm,
+        "threshold": layer.threshold,
+        "travel_length_mm": layer.paths.travel_length(),
+        "speed_mm_s": {"min": float(speed.min()) if len(speed) else 0.0,
+                       "median": float(np.median(speed)) if len(speed) else 0.0,
+                       "max": float(speed.max()) if len(speed) else 0.0},
+        "solver": [{"gop": r.gop, "rows": r.rows, "stop": r.stop} for r in layer.solver_records],
+    }
+
+
+def plan_report(plan: Plan, target: np.ndarray, final_canvas: np.ndarray, compute_s: float,
+                **extra: Any) -> dict[str, Any]:
+    travel_mm = sum(layer.paths.travel_length() for layer in plan.layers)
+    report: dict[str, Any] = {
+        "canvas": {"width_mm": plan.width_px / plan.px_per_mm, "height_mm": plan.height_px / plan.px_per_mm,
+                   "px_per_mm": plan.px_per_mm, "width_px": plan.width_px, "height_px": plan.height_px},
+        "strategy": plan.settings.strategy,
+        "solver": plan.settings.solver,
+        "spray": plan.spray_name,
+        "vmax_mm_s": plan.settings.vmax_mm_s,
+        "layers": [_layer_entry(plan, k) for k in range(len(plan.layers))],
+        "paint_time_s": plan.paint_time_s,
+        "travel_length_mm": travel_mm,
+        "travel_time_s_at_vmax": travel_mm / plan.settings.vmax_mm_s,
+        "ink": float(target.sum()) / plan.px_per_mm**2,
+        "quality": quality(final_canvas, target).as_dict(),
+        "compute_s": compute_s,
+        "messages": [],
+    }
+    if plan.is_empty:
+        report["messages"].append("nothing to paint: the picture is white (every target intensity below "
+                                  "the layers' thresholds); the plan is empty")
+    report.update(extra)
+    return report

@@ -1,0 +1,147 @@
+"""Stage 1: image file -> target intensity map on the canvas grid.
+
+Intensity ``T = 1 - gray`` (gray in [0, 1]: 0 black, 1 white), so dark means paint. The returned array is in
+the canvas frame: row 0 is the *bottom* edge (+Y up); the image's top row becomes the last row. This is
+the only place where the image's row order is converted.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import InputError, ResourceError
+
+__all__ = ["Target", "load_gray", "make_target", "estimate_memory_bytes", "check_memory"]
+
+# Peak memory of planning, per canvas pixel, measured with benchmarks/plan_800.py (see docs/benchmarks.md)
+# and rounded up: float32/float64 maps for the canvas, the iteration target, deposits, the solver.
+BYTES_PER_PIXEL = 400
+
+
+@dataclass(frozen=True)
+class Target:
+    """Target intensity on the canvas grid.
+
+    ``intensity``: float32 array (height_px, width_px) in [0, 1], row 0 = bottom edge (canvas frame).
+    Pixel ``[j, i]`` covers x in [i, i+1) / px_per_mm and y in [j, j+1) / px_per_mm (mm).
+    """
+
+    intensity: np.ndarray
+    px_per_mm: float
+
+    @property
+    def width_mm(self) -> float:
+        return self.intensity.shape[1] / self.px_per_mm
+
+    @property
+    def height_mm(self) -> float:
+        return self.intensity.shape[0] / self.px_per_mm
+
+
+def load_gray(path: str | Path) -> np.ndarray:
+    """Read PNG, JPEG or TIFF (8 or 16 bit; gray, RGB or RGBA) as float gray in [0, 1], row 0 = top.
+
+    Alpha is composited on white. Raises :class:`InputError` naming the file and what is wrong.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"image '{path}': no such file")
+    if not path.is_file():
+        raise InputError(f"image '{path}': not a file")
+    if path.stat().st_size == 0:
+        raise InputError(f"image '{path}': the file is empty (0 bytes)")
+    try:
+        with open(path, "rb") as fh:
+            data = np.frombuffer(fh.read(), dtype=np.uint8)
+    except OSError as exc:
+        raise InputError(f"image '{path}': cannot be read ({exc.strerror})") from None
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
+    if img is None or img.size == 0:
+        raise InputError(f"image '{path}': not a readable PNG, JPEG or TIFF image")
+    if img.dtype == np.uint8:
+        values = img.astype(np.float32) / 255.0
+    elif img.dtype == np.uint16:
+        values = img.astype(np.float32) / 65535.0
+    elif img.dtype in (np.float32, np.float64):
+        values = np.clip(np.nan_to_num(img.astype(np.float32)), 0.0, 1.0)
+    else:
+        raise InputError(f"image '{path}': pixel type {img.dtype} is not supported (use 8- or 16-bit)")
+    if values.ndim == 2:
+        return values
+    channels = values.shape[2]
+    if channels == 1:
+        return values[:, :, 0]
+    if channels not in (3, 4):
+        raise InputError(f"image '{path}': {channels} channels; expected gray, RGB or RGBA")
+    b, g, r = values[:, :, 0], values[:, :, 1], values[:, :, 2]
+    gray = 0.299 * r + 0.587 * g + 0.114 * b  # ITU-R BT.601 luma
+    if channels == 4:
+        alpha = values[:, :, 3]
+        gray = alpha * gray + (1.0 - alpha)  # composite on white paper
+    return gray.astype(np.float32)
+
+
+def canvas_shape(image_shape: tuple[int, int], width_mm: float, px_per_mm: float) -> tuple[int, int]:
+    """(height_px, width_px) of the canvas for an image of ``image_shape`` (rows, cols)."""
+    rows, cols = image_shape
+    width_px = max(1, round(width_mm * px_per_mm))
+    height_px = max(1, round(width_mm * rows / cols * px_per_mm))
+    return height_px, width_px
+
+
+def estimate_memory_bytes(height_px: int, width_px: int) -> int:
+    """Rough peak memory of planning a canvas of this size (bytes)."""
+    return int(height_px) * int(width_px) * BYTES_PER_PIXEL + 200 * 2**20
+
+
+def _available_bytes() -> int:
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_memory(height_px: int, width_px: int) -> None:
+    """Refuse, before any work, a canvas whose planning would not fit in the memory available."""
+    need = estimate_memory_bytes(height_px, width_px)
+    have = _available_bytes()
+    if need > 0.9 * have:
+        raise ResourceError(
+            f"canvas {width_px}x{height_px} px needs about {need / 2**30:.1f} GiB to plan, but only "
+            f"{have / 2**30:.1f} GiB is available; lower --width-mm or --px-per-mm"
+        )
+
+
+def make_target(gray: np.ndarray, width_mm: float, px_per_mm: float = 1.0) -> Target:
+    """Resample ``gray`` (row 0 = top, values in [0, 1]) onto the canvas grid and convert to intensity.
+
+    ``width_mm``: canvas width; the height follows the picture's aspect ratio. ``px_per_mm``: grid density.
+    """
+    for name, value in (("--width-mm", width_mm), ("--px-per-mm", px_per_mm)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise InputError(f"{name} must be a positive finite number, not {value!r}")
+    height_px, width_px = canvas_shape(gray.shape, width_mm, px_per_mm)
+    if height_px < 2 or width_px < 2:
+        raise InputError(f"canvas would be {width_px}x{height_px} px; raise --width-mm or --px-per-mm")
+    check_memory(height_px, width_px)
+    rows, cols = gray.shape
+    if (rows, cols) == (height_px, width_px):
+        resampled = gray.astype(np.float32)
+    else:
+        shrinking = height_px * width_px < rows * cols
+        interp = cv2.INTER_AREA if shrinking else cv2.INTER_CUBIC
+        resampled = cv2.resize(gray.astype(np.float32), (width_px, height_px), interpolation=interp)
+    intensity = np.clip(1.0 - resampled, 0.0, 1.0)
+    intensity = np.ascontiguousarray(np.flipud(intensity), dtype=np.float32)  # row 0 = bottom
+    intensity.setflags(write=False)
+    return Target(intensity, float(px_per_mm))
