@@ -22,6 +22,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+from paintcam.spray import load_profile
+
+LARGEST = load_profile("paper-2015").stroke_for_diameter(81.0)
 PICTURES = [ROOT / "samples" / n for n in ("cameraman.png", "astronaut.png", "coffee.png")]
 
 
@@ -58,13 +61,7 @@ def main() -> None:
             out = out_root / f"{picture.stem}-{strategy}"
             rows[strategy] = r = run_plan(picture, out, strategy, args.extra.split())
             q = r["quality"]
-            largest = max(r["layers"], key=lambda la: la["diameter_mm"])
-            # hard floor: all the target's ink at the largest stroke's ink rate
-            from paintcam.spray import Stroke
-
-            rate = Stroke(largest["sigma_mm"], largest["peak_rate_per_s"], largest["truncation_sigma"],
-                          largest["standoff_mm"]).ink_rate
-            floor = r["ink"] / rate
+            floor = r["ink"] / LARGEST.ink_rate  # hard floor: all the ink at the 81 mm stroke's rate
             ratio = r["paint_time_s"] / rows["raster"]["paint_time_s"]
             c = r["canvas"]
             print(f"| {picture.name} | {strategy} | {c['width_mm']:.0f}x{c['height_mm']:.0f} | "

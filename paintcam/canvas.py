@@ -15,7 +15,15 @@ import cv2
 import numpy as np
 
 __all__ = [
-    "mm_to_px", "splat", "splat_matrix", "gather", "convolve", "deposit", "Quality", "quality", "TOLERANCE",
+    "TOLERANCE",
+    "Quality",
+    "convolve",
+    "deposit",
+    "gather",
+    "mm_to_px",
+    "quality",
+    "splat",
+    "splat_matrix",
 ]
 
 TOLERANCE = 1.0 / 255.0  # one gray level: over-paint is I > T + TOLERANCE

@@ -6,7 +6,6 @@ Every user mistake ends in one line, ``paintcam: error: ...``, and a non-zero ex
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 
@@ -16,7 +15,7 @@ from . import __version__
 from .errors import PaintcamError
 from .planner import SOLVERS, STRATEGIES, PlanSettings
 
-__all__ = ["main", "cli"]
+__all__ = ["cli", "main"]
 
 
 def _parse_strokes(text: str) -> tuple[float, ...]:

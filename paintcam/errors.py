@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["PaintcamError", "InputError", "ProfileError", "ResourceError"]
+__all__ = ["InputError", "PaintcamError", "ProfileError", "ResourceError"]
 
 
 class PaintcamError(Exception):

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import resource
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +42,7 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings = PlanSettings(),
+def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | None = None,
              spray: str = "paper-2015", width_mm: float | None = None, px_per_mm: float = 1.0,
              compare_raster: bool = False, progress: Progress | None = None) -> dict[str, Any]:
     """``paintcam plan``: image -> plan, simulated canvas, pictures and report in ``out_dir``.
@@ -51,6 +52,7 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings = Pl
     """
     started = time.perf_counter()
     out = Path(out_dir)
+    settings = settings or PlanSettings()
     validate_settings(settings)
     profile = load_profile(spray)
     for d in settings.strokes_mm:

@@ -15,7 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-__all__ = ["atomic_write_bytes", "write_json", "write_png", "write_figure", "write_npz"]
+__all__ = ["atomic_write_bytes", "write_figure", "write_json", "write_npz", "write_png"]
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
@@ -58,5 +58,5 @@ def write_figure(path: str | Path, fig) -> Path:
 
 def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
     return atomic_write_bytes(path, buf.getvalue())

@@ -14,6 +14,7 @@ All coordinates here are continuous pixel coordinates (column, row), canvas fram
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -21,7 +22,7 @@ import cv2
 import numpy as np
 import pyclipper
 
-__all__ = ["Toolpath", "min_fill", "region_mask", "pocket_paths", "raster_paths", "resample_closed"]
+__all__ = ["Toolpath", "min_fill", "pocket_paths", "raster_paths", "region_mask", "resample_closed"]
 
 _SCALE = 256.0  # pyclipper works on integers: 1/256 px resolution
 
@@ -100,14 +101,14 @@ def min_fill(ink_rate: float, spacing: float, vmax: float) -> float:
 
 
 def disk(diameter_px: float) -> np.ndarray:
-    size = max(1, int(round(diameter_px)))
+    size = max(1, round(diameter_px))
     size += 1 - size % 2
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
 
 
 def region_mask(iti: np.ndarray, threshold: float, opening_diameter_px: float | None) -> np.ndarray:
     """uint8 mask (1 = paint) of ``iti >= threshold``, opened with a disk of ``opening_diameter_px``."""
-    mask = (iti >= threshold).astype(np.uint8)
+    mask: np.ndarray = (iti >= threshold).astype(np.uint8)
     if opening_diameter_px and opening_diameter_px > 1.5:
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, disk(opening_diameter_px), borderType=cv2.BORDER_CONSTANT,
                                 borderValue=0)
@@ -120,7 +121,7 @@ def resample_closed(ring: np.ndarray, step: float) -> np.ndarray:
     seg = np.hypot(*np.diff(closed, axis=0).T)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     length = cum[-1]
-    n = max(1, int(math.ceil(length / step - 1e-9)))
+    n = max(1, math.ceil(length / step - 1e-9))
     if n == 1:
         return ring.mean(axis=0, keepdims=True)
     s = np.arange(n) * (length / n)
@@ -131,7 +132,7 @@ def _resample_open(a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
     length = float(np.hypot(*(b - a)))
     if length < 1e-12:
         return a[None, :].copy()
-    n = max(1, int(math.ceil(length / step - 1e-9)))
+    n = max(1, math.ceil(length / step - 1e-9))
     f = np.linspace(0.0, 1.0, n + 1)[:, None]
     return a[None, :] * (1 - f) + b[None, :] * f
 
@@ -216,7 +217,7 @@ def pocket_paths(mask: np.ndarray, spacing_px: float, step_px: float,
             break
         levels.append(comps)
         inset += spacing_px
-    for upper, lower in zip(levels, levels[1:]):
+    for upper, lower in itertools.pairwise(levels):
         labels = _label_map(upper, mask.shape)
         h, w = mask.shape
         for comp in lower:
@@ -258,13 +259,13 @@ def raster_paths(mask: np.ndarray, spacing_px: float, step_px: float) -> Toolpat
     A line at row ``y`` covers the pixel rows within half a spacing of it; it sprays over every column in
     which any of those pixels is to be painted, and travels (spray off) across the gaps.
     """
-    h, w = mask.shape
+    h, _w = mask.shape
     paths: list[np.ndarray] = []
     y = 0.5 * spacing_px - 0.5
     forward = True
     while y - 0.5 * spacing_px < h - 0.5:
-        lo = max(0, int(math.ceil(y - 0.5 * spacing_px)))
-        hi = min(h, int(math.ceil(y + 0.5 * spacing_px)))
+        lo = max(0, math.ceil(y - 0.5 * spacing_px))
+        hi = min(h, math.ceil(y + 0.5 * spacing_px))
         yy = min(max(y, 0.0), h - 1.0)
         if hi > lo:
             cover = mask[lo:hi].any(axis=0).astype(np.int8)

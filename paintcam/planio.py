@@ -30,7 +30,7 @@ from .paths import Toolpath
 from .planner import Layer, Plan, PlanSettings
 from .spray import Stroke
 
-__all__ = ["FORMAT", "write_plan", "read_plan"]
+__all__ = ["FORMAT", "read_plan", "write_plan"]
 
 FORMAT = "paintcam-plan/1"
 

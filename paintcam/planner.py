@@ -9,8 +9,8 @@ layer of serpentine lines at the smallest stroke over everything still to paint,
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Callable
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -21,7 +21,7 @@ from .spray import SprayProfile, Stroke, stroke_kernel
 from .target import Target
 from .timing import DepositOperator, PaperSolverSettings, SolveRecord, solve_paper
 
-__all__ = ["PlanSettings", "Layer", "Plan", "plan", "simulate", "validate_settings", "STRATEGIES", "SOLVERS"]
+__all__ = ["SOLVERS", "STRATEGIES", "Layer", "Plan", "PlanSettings", "plan", "simulate", "validate_settings"]
 
 STRATEGIES = ("layered", "raster")
 SOLVERS = ("paper",)
@@ -174,8 +174,11 @@ def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSetti
             break
         op = DepositOperator(tp.xy, kernel, canvas.shape)
         settings = PaperSolverSettings(max_refinements=s.max_refinements, tolerance=s.tolerance)
-        dwell, record = solve_paper(iti, op, tp.step_lengths(), vmax_px, settings,
-                                    progress=lambda f, p=p: report(f"pass {p + 1}", (p + f) / passes))
+
+        def solver_progress(f: float, p: int = p) -> None:
+            report(f"pass {p + 1}", (p + f) / passes)
+
+        dwell, record = solve_paper(iti, op, tp.step_lengths(), vmax_px, settings, progress=solver_progress)
         canvas = np.minimum(canvas + op.apply(dwell), 1.0)
         parts.append(tp)
         dwells.append(dwell)

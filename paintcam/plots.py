@@ -9,13 +9,13 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.collections import LineCollection
 
-from .planner import Plan  # noqa: E402
+from .planner import Plan
 
-__all__ = ["to_gray8", "to_gray16", "layers_figure", "paths_figure", "speed_figure"]
+__all__ = ["layers_figure", "paths_figure", "speed_figure", "to_gray8", "to_gray16"]
 
 
 def to_gray8(intensity: np.ndarray) -> np.ndarray:
@@ -72,8 +72,9 @@ def paths_figure(plan: Plan, k: int, iti: np.ndarray):
         segs.append(np.stack([pts[:-1], pts[1:]], axis=1))
         colours.append(0.5 * (sp[:-1] + sp[1:]))
     if segs:
-        lc = LineCollection(np.concatenate(segs), array=np.concatenate(colours), cmap="viridis",
-                            linewidths=0.6, norm=plt.Normalize(0, plan.settings.vmax_mm_s))
+        lines: list = list(np.concatenate(segs))
+        lc = LineCollection(lines, array=np.concatenate(colours), cmap="viridis", linewidths=0.6,
+                            norm=plt.Normalize(0, plan.settings.vmax_mm_s))
         ax.add_collection(lc)
         fig.colorbar(lc, ax=ax, fraction=0.04, pad=0.02).set_label("speed (mm/s)", fontsize=8)
     fig.tight_layout()

@@ -25,13 +25,14 @@ import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .errors import ProfileError
 from .resources import data_dir
 
-__all__ = ["Stroke", "SprayProfile", "load_profile", "known_profiles", "stroke_kernel"]
+__all__ = ["SprayProfile", "Stroke", "known_profiles", "load_profile", "stroke_kernel"]
 
 FLOW_LAWS = ("constant_peak", "constant_flow")
 
@@ -157,16 +158,16 @@ def load_profile(name_or_path: str | Path) -> SprayProfile:
     unknown = sorted(set(flat) - set(_FIELDS) - _OPTIONAL)
     if unknown:
         raise ProfileError(f"spray profile {path}: unknown key(s) {', '.join(unknown)}; valid: {', '.join(_FIELDS)}")
-    values = {}
+    values: dict[str, Any] = {}
     for key, kind in _FIELDS.items():
         if key not in flat:
             raise ProfileError(f"spray profile {path}: missing key '{key}'")
-        value = flat[key]
+        value: Any = flat[key]
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if not isinstance(value, kind) or isinstance(value, bool):
             raise ProfileError(f"spray profile {path}: '{key}' must be a {kind.__name__}, not {value!r}")
-        if kind is float and not math.isfinite(value):
+        if isinstance(value, float) and not math.isfinite(value):
             raise ProfileError(f"spray profile {path}: '{key}' must be finite, not {value!r}")
         values[key.split(".")[-1]] = value
     profile = SprayProfile(**values)
@@ -202,7 +203,7 @@ def stroke_kernel(stroke: Stroke, px_per_mm: float) -> np.ndarray:
     """
     sigma_px = stroke.sigma_mm * px_per_mm
     radius_px = stroke.radius_mm * px_per_mm
-    h = int(math.floor(radius_px))
+    h = math.floor(radius_px)
     d = np.arange(-h, h + 1, dtype=np.float64)
     r2 = d[None, :] ** 2 + d[:, None] ** 2
     k = stroke.peak_rate_per_s * np.exp(-r2 / (2.0 * sigma_px * sigma_px))

@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import InputError, ResourceError
 
-__all__ = ["Target", "load_gray", "make_target", "estimate_memory_bytes", "check_memory"]
+__all__ = ["Target", "check_memory", "estimate_memory_bytes", "load_gray", "make_target"]
 
 # Peak memory of planning, per canvas pixel, measured with benchmarks/plan_800.py (see docs/benchmarks.md)
 # and rounded up: float32/float64 maps for the canvas, the iteration target, deposits, the solver.
@@ -136,7 +136,7 @@ def make_target(gray: np.ndarray, width_mm: float, px_per_mm: float = 1.0) -> Ta
     check_memory(height_px, width_px)
     rows, cols = gray.shape
     if (rows, cols) == (height_px, width_px):
-        resampled = gray.astype(np.float32)
+        resampled: np.ndarray = gray.astype(np.float32)
     else:
         shrinking = height_px * width_px < rows * cols
         interp = cv2.INTER_AREA if shrinking else cv2.INTER_CUBIC

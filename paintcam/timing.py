@@ -18,15 +18,15 @@ over-painted pixel of each OPA, solve again.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import cv2
 import numpy as np
 
 from .canvas import TOLERANCE, convolve, splat_matrix
 
-__all__ = ["PaperSolverSettings", "SolveRecord", "DepositOperator", "bounded_lsq", "critical_points", "solve_paper"]
+__all__ = ["DepositOperator", "PaperSolverSettings", "SolveRecord", "bounded_lsq", "critical_points", "solve_paper"]
 
 _EPS = 1e-6  # tie-break: among pixels with equal ITI / C, prefer the one the stroke reaches most
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import cv2
 import numpy as np
 import pytest
@@ -50,7 +52,7 @@ def test_nested_order_goes_outside_in_and_starts_near_the_last_point():
     cv2.circle(mask, (50, 50), 40, 1, -1)
     tp = pocket_paths(mask, 5.0, 1.0)
     radii = [np.hypot(*(tp.path(p) - 49.5 - 0.5).T).mean() for p in range(tp.n_paths)]
-    assert all(a > b for a, b in zip(radii, radii[1:]))
+    assert all(a > b for a, b in itertools.pairwise(radii))
     # each ring starts at its point nearest to where the previous one ended (short travel)
     for p in range(1, tp.n_paths):
         start, end = tp.path(p)[0], tp.path(p - 1)[0]

@@ -26,7 +26,7 @@ def test_paper_preset():
 
 def test_outside_the_calibrated_range_is_refused():
     p = load_profile("paper-2015")
-    lo, hi = p.diameter_range_mm
+    _lo, hi = p.diameter_range_mm
     with pytest.raises(ProfileError, match="outside"):
         p.stroke_for_diameter(hi * 1.5)
     with pytest.raises(ProfileError, match="outside"):

@@ -15,7 +15,7 @@ STROKE = Stroke(sigma_mm=4.0, peak_rate_per_s=0.3, truncation_sigma=2.0, standof
 
 def ramp_case():
     """A gray ramp with a light patch: plain least squares over-paints the patch and the ramp's light end."""
-    yy, xx = np.mgrid[0:80, 0:80]
+    _yy, xx = np.mgrid[0:80, 0:80]
     target = (0.15 + 0.35 * xx / 80.0).astype(np.float32)
     target[35:45, 20:30] = 0.05
     tp = pocket_paths(region_mask(target, 0.01, 16.0), 6.0, 1.0)
@@ -64,6 +64,6 @@ def test_bounded_lsq_matches_scipy_on_a_dense_problem(rng):
     lower = np.full(40, 0.01)
     ours = bounded_lsq(lambda x: a @ x, lambda r: a.T @ r, b, lower, lower, max_iterations=5000, rtol=1e-12)
     ref = lsq_linear(a, b, bounds=(lower, np.inf)).x
-    f = lambda x: float(np.sum((a @ x - b) ** 2))  # noqa: E731
+    f = lambda x: float(np.sum((a @ x - b) ** 2))
     assert np.all(ours >= lower)
     assert f(ours) <= f(ref) * (1 + 1e-3) + 1e-9
