@@ -81,21 +81,41 @@ def paths_figure(plan: Plan, k: int, iti: np.ndarray):
     return fig
 
 
-def speed_figure(plan: Plan):
-    """Speed along the path, per layer, against the cumulative painted length (the paper's Fig. 12)."""
+def speed_figure(plan: Plan, excerpt_m: float = 2.0):
+    """Speed along the path per layer (the paper's Fig. 12).
+
+    Left: the whole layer against the cumulative painted length, as the median and the 10-90 % band over
+    200 windows. Right: the raw speed over the first ``excerpt_m`` metres, point by point.
+    """
     n = max(1, len(plan.layers))
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.2 * n + 0.4), dpi=110, squeeze=False)
-    for ax, layer, k in zip(axes[:, 0], plan.layers, range(1, n + 1)):
-        ds = layer.paths.step_lengths()
-        s_m = np.cumsum(ds) / 1000.0
-        ax.plot(s_m, layer.speed_mm_s(), lw=0.4, color="tab:blue")
-        ax.axhline(plan.settings.vmax_mm_s, color="tab:red", lw=0.8, ls="--", label="speed limit")
-        ax.set_ylabel("speed (mm/s)", fontsize=8)
-        ax.set_title(f"layer {k}: {layer.stroke.diameter_mm:g} mm, {layer.paint_time_s:,.0f} s paint, "
-                     f"median {np.median(layer.speed_mm_s()) if len(ds) else 0:,.0f} mm/s", fontsize=9)
-        ax.tick_params(labelsize=7)
-        ax.set_ylim(0, plan.settings.vmax_mm_s * 1.08)
-        ax.legend(fontsize=7, loc="lower right")
+    fig, axes = plt.subplots(n, 2, figsize=(11, 2.3 * n + 0.5), dpi=110, squeeze=False,
+                             gridspec_kw={"width_ratios": [3, 2]})
+    vmax = plan.settings.vmax_mm_s
+    for row, layer, k in zip(axes, plan.layers, range(1, n + 1)):
+        whole, part = row
+        speed = layer.speed_mm_s()
+        s_m = np.cumsum(layer.paths.step_lengths()) / 1000.0
+        whole.set_title(f"layer {k}: {layer.stroke.diameter_mm:g} mm stroke, {layer.paint_time_s:,.0f} s paint, "
+                        f"{layer.path_length_mm / 1000:,.1f} m", fontsize=9)
+        part.set_title(f"first {excerpt_m:g} m, every point", fontsize=9)
+        if len(speed):
+            edges = np.linspace(0, s_m[-1], 201)
+            which = np.clip(np.searchsorted(edges, s_m, side="right") - 1, 0, 199)
+            order = np.argsort(which, kind="stable")
+            groups = np.split(speed[order], np.flatnonzero(np.diff(which[order])) + 1)
+            centres = 0.5 * (edges[np.unique(which)] + edges[np.unique(which) + 1])
+            lo, med, hi = (np.array([np.percentile(g, q) for g in groups]) for q in (10, 50, 90))
+            whole.fill_between(centres, lo, hi, color="tab:blue", alpha=0.3, lw=0, label="10-90 %")
+            whole.plot(centres, med, color="tab:blue", lw=1.0, label="median")
+            near = s_m <= excerpt_m
+            part.plot(s_m[near], speed[near], color="tab:blue", lw=0.6)
+        for ax in row:
+            ax.axhline(vmax, color="tab:red", lw=0.8, ls="--", label="speed limit")
+            ax.set_ylim(0, vmax * 1.08)
+            ax.set_ylabel("speed (mm/s)", fontsize=8)
+            ax.tick_params(labelsize=7)
+        whole.legend(fontsize=7, loc="lower right")
     axes[-1, 0].set_xlabel("painted path length (m)", fontsize=8)
+    axes[-1, 1].set_xlabel("painted path length (m)", fontsize=8)
     fig.tight_layout()
     return fig
