@@ -60,13 +60,20 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
     _check_output_dir(out)
     gray = load_gray(image)
     target = make_target(gray, float(gray.shape[1]) if width_mm is None else width_mm, px_per_mm)
-    result = plan(target, profile, settings, progress=progress)
+    share = 0.6 if compare_raster and settings.strategy != "raster" else 0.85
+
+    def part(lo: float, hi: float, prefix: str = "") -> Progress | None:
+        if progress is None:
+            return None
+        return lambda what, f: progress(f"{prefix}{what}", lo + (hi - lo) * f)
+
+    result = plan(target, profile, settings, progress=part(0.0, share))
     canvases = simulate(result)
     final = canvases[-1] if canvases else np.zeros_like(target.intensity)
     extra: dict[str, Any] = {"image": str(image)}
     if compare_raster and settings.strategy != "raster":
         raster = plan(target, profile, replace(settings, strategy="raster"),
-                      progress=(lambda what, f: progress(f"raster baseline: {what}", f)) if progress else None)
+                      progress=part(share, 0.85, "raster baseline: "))
         raster_canvas = simulate(raster)[-1]
         from .canvas import quality
 
@@ -78,9 +85,11 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
             "paint_time_ratio": result.paint_time_s / raster.paint_time_s if raster.paint_time_s else None,
         }
     if progress:
-        progress("writing the job folder", 1.0)
+        progress("writing the job folder", 0.88)
     report = plan_report(result, target.intensity, final, 0.0, **extra)
     files = _write_plan_folder(out, result, target.intensity, canvases)
+    if progress:
+        progress("done", 1.0)
     report["files"] = sorted(files)
     report["compute_s"] = time.perf_counter() - started
     report["peak_rss_mb"] = _peak_rss_mb()

@@ -77,3 +77,26 @@ def test_absurd_size_is_refused_before_any_work():
         make_target(np.zeros((10, 10), np.float32), 1e6, 10.0)
     with pytest.raises(InputError, match="--width-mm"):
         make_target(np.zeros((10, 10), np.float32), float("nan"), 1.0)
+
+
+def test_truncated_png_is_not_an_image(tmp_path):
+    good = tmp_path / "good.png"
+    cv2.imwrite(str(good), np.full((64, 64), 128, np.uint8))
+    cut = tmp_path / "cut.png"
+    cut.write_bytes(good.read_bytes()[:40])
+    with pytest.raises(InputError, match="not a readable PNG"):
+        load_gray(cut)
+
+
+def test_unreadable_file(tmp_path, monkeypatch):
+    f = tmp_path / "locked.png"
+    f.write_bytes(b"\x89PNG....")
+
+    def denied(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    import paintcam.target
+
+    monkeypatch.setattr(paintcam.target, "open", denied, raising=False)
+    with pytest.raises(InputError, match="cannot be read \\(Permission denied\\)"):
+        load_gray(f)
