@@ -151,6 +151,9 @@ def main(argv: list[str] | None = None) -> int:
         return rv if isinstance(rv, int) else 0
     except click.exceptions.Exit as exc:
         return exc.exit_code
+    except click.exceptions.NoArgsIsHelpError as exc:
+        click.echo(exc.ctx.get_help() if exc.ctx else "paintcam --help")
+        return 0
     except click.Abort:
         click.echo("paintcam: interrupted", err=True)
         return 130
