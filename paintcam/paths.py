@@ -8,7 +8,8 @@ opening with the stroke's disk, which removes every detail the stroke is too lar
 Rings: the region's contours (OpenCV, with hierarchy) offset inward with pyclipper, pocket-style, the first
 ring half a spacing inside the edge and then every ``s`` until nothing is left. The rings of one connected
 inset region form a *component*; components nest (every component lies inside one of the level above), and
-they are visited depth-first, nearest first, each ring starting at its point nearest to the last position.
+they are visited depth-first, nearest first, each ring starting at its point nearest to the last position;
+consecutive rings are linked into one path where a short straight link stays inside the region.
 All coordinates here are continuous pixel coordinates (column, row), canvas frame, pixel centres at integers.
 """
 
@@ -200,8 +201,13 @@ def _label_map(comps: list[_Component], shape: tuple[int, int]) -> np.ndarray:
 
 
 def pocket_paths(mask: np.ndarray, spacing_px: float, step_px: float,
-                 start: np.ndarray | None = None) -> Toolpath:
-    """Pocket-style offset rings over ``mask`` (uint8), resampled at <= ``step_px``, in visiting order."""
+                 start: np.ndarray | None = None, link: bool = True) -> Toolpath:
+    """Pocket-style offset rings over ``mask`` (uint8), resampled at <= ``step_px``, in visiting order.
+
+    With ``link``, consecutive rings are joined into one path (spray on) where the step from one ring's
+    end to the next ring's start is at most two spacings and stays inside the region; elsewhere the spray
+    goes off for the travel. An unlinked ring stays a closed path.
+    """
     if not mask.any():
         return Toolpath.from_paths([], [])
     contours = _contours(mask)
@@ -233,24 +239,64 @@ def pocket_paths(mask: np.ndarray, spacing_px: float, step_px: float,
     paths: list[np.ndarray] = []
     pos = np.zeros(2) if start is None else np.asarray(start, dtype=np.float64)
 
+    # Depth-first: a component's outer ring on the way in, its hole rings on the way out, so that an
+    # annulus is painted edge -> middle along its outer rings, then middle -> hole along its hole rings.
     pending: list[list[_Component]] = [list(levels[0])] if levels else []
+    leaving: list[_Component | None] = [None]
     while pending:
         siblings = pending[-1]
         if not siblings:
             pending.pop()
+            done = leaving.pop()
+            if done is not None:
+                holes = [resample_closed(r, step_px) for r in done.rings[1:]]
+                while holes:
+                    paths.append(_rotate_to_nearest(holes.pop(_nearest(holes, pos)), pos))
+                    pos = paths[-1][0]
             continue
         comp = siblings.pop(_nearest([c.rings[0] for c in siblings], pos))
-        rings = [resample_closed(r, step_px) for r in comp.rings]
-        outer, holes = rings[0], rings[1:]
-        paths.append(_rotate_to_nearest(outer, pos))
+        paths.append(_rotate_to_nearest(resample_closed(comp.rings[0], step_px), pos))
         pos = paths[-1][0]
-        while holes:
-            k = _nearest(holes, pos)
-            paths.append(_rotate_to_nearest(holes.pop(k), pos))
-            pos = paths[-1][0]
-        if comp.children:
-            pending.append(list(comp.children))
-    return Toolpath.from_paths(paths, [True] * len(paths))
+        pending.append(list(comp.children))
+        leaving.append(comp)
+    if not link:
+        return Toolpath.from_paths(paths, [True] * len(paths))
+    return _link_rings(paths, mask, 2.0 * spacing_px, step_px)
+
+
+def _inside(mask: np.ndarray, pts: np.ndarray) -> bool:
+    h, w = mask.shape
+    ij = np.round(pts).astype(np.int64)
+    ok = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+    return bool(ok.all() and mask[ij[:, 1], ij[:, 0]].all())
+
+
+def _link_rings(rings: list[np.ndarray], mask: np.ndarray, max_link: float, step_px: float) -> Toolpath:
+    """Join consecutive closed rings into open paths: ring, back to its start, a straight link, next ring."""
+    chains: list[list[np.ndarray]] = []
+    for ring in rings:
+        if chains:
+            a, b = chains[-1][-1][0], ring[0]  # each ring ends where it started
+            if np.hypot(*(b - a)) <= max_link:
+                bridge = _resample_open(a, b, step_px)
+                if _inside(mask, bridge):
+                    chains[-1].append(ring)
+                    continue
+        chains.append([ring])
+    paths, closed = [], []
+    for chain in chains:
+        if len(chain) == 1:
+            paths.append(chain[0])
+            closed.append(True)
+            continue
+        parts = []
+        for k, ring in enumerate(chain):
+            if k:
+                parts.append(_resample_open(chain[k - 1][0], ring[0], step_px)[1:-1])
+            parts.append(np.vstack([ring, ring[:1]]) if len(ring) > 1 else ring)
+        paths.append(np.vstack(parts))
+        closed.append(False)
+    return Toolpath.from_paths(paths, closed)
 
 
 def raster_paths(mask: np.ndarray, spacing_px: float, step_px: float) -> Toolpath:

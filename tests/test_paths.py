@@ -20,7 +20,7 @@ def rect_mask(h=80, w=120, c0=10, c1=109, r0=15, r1=64):
 @pytest.mark.parametrize("spacing", [3.0, 6.0, 10.5])
 def test_rings_inside_rectangle_at_the_spacing(spacing):
     mask, (x0, x1, y0, y1) = rect_mask()
-    tp = pocket_paths(mask, spacing, 1.0)
+    tp = pocket_paths(mask, spacing, 1.0, link=False)
     assert tp.n_paths >= 2 and tp.closed.all()
     x, y = tp.xy[:, 0], tp.xy[:, 1]
     edge = np.minimum.reduce([x - x0, x1 - x, y - y0, y1 - y])  # distance to the region's edge
@@ -41,8 +41,8 @@ def test_rings_are_resampled_at_most_one_pixel():
         pts = tp.path(p)
         if len(pts) < 2:
             continue
-        closed = np.vstack([pts, pts[:1]])
-        steps = np.hypot(*np.diff(closed, axis=0).T)
+        walk = np.vstack([pts, pts[:1]]) if tp.closed[p] else pts
+        steps = np.hypot(*np.diff(walk, axis=0).T)
         assert steps.max() <= 1.0 + 1e-9
     np.testing.assert_allclose(tp.step_lengths().sum(), tp.path_lengths().sum())
 
@@ -50,7 +50,7 @@ def test_rings_are_resampled_at_most_one_pixel():
 def test_nested_order_goes_outside_in_and_starts_near_the_last_point():
     mask = np.zeros((100, 100), np.uint8)
     cv2.circle(mask, (50, 50), 40, 1, -1)
-    tp = pocket_paths(mask, 5.0, 1.0)
+    tp = pocket_paths(mask, 5.0, 1.0, link=False)
     radii = [np.hypot(*(tp.path(p) - 49.5 - 0.5).T).mean() for p in range(tp.n_paths)]
     assert all(a > b for a, b in itertools.pairwise(radii))
     # each ring starts at its point nearest to where the previous one ended (short travel)
@@ -60,6 +60,27 @@ def test_nested_order_goes_outside_in_and_starts_near_the_last_point():
         assert np.hypot(*(start - end)) <= d.min() + 1e-9
     # travel between consecutive rings is about one spacing
     assert tp.travel_length() < 1.5 * 5.0 * tp.n_paths
+
+
+def test_linked_rings_keep_every_ring_and_link_inside_the_region():
+    mask = np.zeros((120, 160), np.uint8)
+    cv2.circle(mask, (60, 60), 50, 1, -1)
+    cv2.circle(mask, (60, 60), 15, 0, -1)
+    cv2.rectangle(mask, (125, 10), (150, 100), 1, -1)
+    rings = pocket_paths(mask, 4.0, 1.0, link=False)
+    linked = pocket_paths(mask, 4.0, 1.0)
+    assert rings.n_paths == 11
+    assert linked.n_paths == 2  # one spray-on path per region: the annulus (outer and hole rings), the bar
+    assert linked.travel_length() < rings.travel_length() - 30
+    # every ring point is still sprayed, and the links add at most the link lengths
+    extra = linked.step_lengths().sum() - rings.step_lengths().sum()
+    assert 0 <= extra <= 2 * 4.0 * rings.n_paths
+    ij = np.round(linked.xy).astype(int)
+    assert mask[ij[:, 1], ij[:, 0]].all()
+    for p in range(linked.n_paths):
+        pts = linked.path(p)
+        walk = np.vstack([pts, pts[:1]]) if linked.closed[p] else pts
+        assert np.hypot(*np.diff(walk, axis=0).T).max() <= 1.0 + 1e-9
 
 
 def test_holes_and_islands_are_all_ringed_and_inside():
