@@ -71,8 +71,11 @@ def gather(grid: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
 
 def convolve(grid: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    """Zero-padded convolution of ``grid`` with a symmetric odd-sized ``kernel`` (same shape out)."""
-    return cv2.filter2D(grid.astype(np.float32, copy=False), -1, kernel, borderType=cv2.BORDER_CONSTANT)
+    """Zero-padded convolution of ``grid`` with a symmetric odd-sized ``kernel`` (same shape out).
+
+    Computed in the kernel's precision: float32 (fast, the default) or float64 (exact checks).
+    """
+    return cv2.filter2D(grid.astype(kernel.dtype, copy=False), -1, kernel, borderType=cv2.BORDER_CONSTANT)
 
 
 def splat_matrix(uv: np.ndarray, shape: tuple[int, int]):

@@ -89,7 +89,9 @@ def cli() -> None:
               help="layered: strokes of decreasing size over offset rings. raster: printer-like "
                    "serpentine lines at the smallest stroke (the paper's comparator).")
 @click.option("--solver", type=click.Choice(SOLVERS), default="paper", show_default=True,
-              help="Dwell-time solver. paper: critical points, least squares, over-paint refinement.")
+              help="Dwell-time solver. paper: the 2015 paper's critical points with over-paint refinement. "
+                   "lsq: asymmetric least squares over every pixel (over-paint weighs more); faster and "
+                   "closer in RMSE, but over-paints more for now (see docs/benchmarks.md).")
 @click.option("--max-passes", type=click.IntRange(1, 10), default=PlanSettings.max_passes, show_default=True,
               help="Sub-iterations per layer, while regions at that stroke size remain.")
 @click.option("--compare-raster", is_flag=True,

@@ -58,6 +58,28 @@ class Toolpath:
     def path(self, p: int) -> np.ndarray:
         return self.xy[self.offsets[p]:self.offsets[p + 1]]
 
+    def keep(self, on: np.ndarray) -> Toolpath:
+        """Only the points where ``on``: a path splits where points are dropped (the spray goes off).
+
+        A ring with dropped points becomes open paths that start right after a dropped point.
+        """
+        paths, closed = [], []
+        for p in range(self.n_paths):
+            a, b = self.offsets[p], self.offsets[p + 1]
+            pts, keep = self.xy[a:b], on[a:b]
+            if keep.all():
+                paths.append(pts)
+                closed.append(bool(self.closed[p]))
+                continue
+            if self.closed[p]:
+                first_off = int(np.argmin(keep))
+                pts, keep = np.roll(pts, -first_off, axis=0), np.roll(keep, -first_off)
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], keep.astype(np.int8), [0]])))
+            for s, e in zip(edges[::2], edges[1::2]):
+                paths.append(pts[s:e])
+                closed.append(False)
+        return Toolpath.from_paths(paths, closed)
+
     def scaled(self, factor: float, shift: float = 0.0) -> Toolpath:
         return Toolpath(self.xy * factor + shift, self.offsets, self.closed)
 

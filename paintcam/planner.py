@@ -16,6 +16,7 @@ import numpy as np
 
 from .canvas import TOLERANCE, mm_to_px
 from .errors import InputError
+from .lsq import LsqRecord, LsqSettings, solve_lsq
 from .paths import Toolpath, min_fill, pocket_paths, raster_paths, region_mask
 from .spray import SprayProfile, Stroke, stroke_kernel
 from .target import Target
@@ -24,7 +25,7 @@ from .timing import DepositOperator, PaperSolverSettings, SolveRecord, solve_pap
 __all__ = ["SOLVERS", "STRATEGIES", "Layer", "Plan", "PlanSettings", "plan", "simulate", "validate_settings"]
 
 STRATEGIES = ("layered", "raster")
-SOLVERS = ("paper",)
+SOLVERS = ("paper", "lsq")
 
 Progress = Callable[[str, float], None]
 
@@ -41,7 +42,9 @@ class PlanSettings:
     max_passes: int = 2             # sub-iterations per layer
     step_px: float = 1.0            # path points at most this far apart (canvas pixels)
     tolerance: float = TOLERANCE
-    max_refinements: int = 10
+    max_refinements: int = 10       # paper solver: over-paint refinements per pass
+    over_weight: float = 30.0       # lsq solver, last layer: weight of over-paint against under-paint
+    over_weight_early: float = 300.0  # lsq solver, earlier layers (their under-paint is left to the next)
 
 
 def validate_settings(s: PlanSettings) -> None:
@@ -59,6 +62,8 @@ def validate_settings(s: PlanSettings) -> None:
                          f"{','.join(f'{d:g}' for d in s.strokes_mm)}")
     positive("--vmax-mm-s", s.vmax_mm_s)
     positive("spacing_sigma", s.spacing_sigma)
+    positive("over_weight", s.over_weight)
+    positive("over_weight_early", s.over_weight_early)
     positive("step_px", s.step_px)
     if s.step_px > 1.0:
         raise InputError(f"step_px must be at most 1 canvas pixel, not {s.step_px:g}")
@@ -80,7 +85,7 @@ class Layer:
     passes: int
     spacing_mm: float
     threshold: float                 # least ITI this layer paints (intensity)
-    solver_records: tuple[SolveRecord, ...] = ()
+    solver_records: tuple[SolveRecord | LsqRecord, ...] = ()
 
     @property
     def paint_time_s(self) -> float:
@@ -144,7 +149,7 @@ def _concat(parts: list[Toolpath]) -> Toolpath:
     return Toolpath.from_paths(paths, closed)
 
 
-def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSettings, raster: bool,
+def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSettings, raster: bool, last: bool,
                 report: Callable[[str, float], None]) -> tuple[Layer, np.ndarray]:
     ppm = target.px_per_mm
     spacing_mm = s.spacing_sigma * stroke.sigma_mm
@@ -155,7 +160,7 @@ def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSetti
     disk_area_px = math.pi * (stroke.radius_mm * ppm) ** 2
     parts: list[Toolpath] = []
     dwells: list[np.ndarray] = []
-    records: list[SolveRecord] = []
+    records: list[SolveRecord | LsqRecord] = []
     position = np.zeros(2)
     passes = 1 if raster else s.max_passes
     for p in range(passes):
@@ -173,12 +178,22 @@ def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSetti
         if len(tp) == 0:
             break
         op = DepositOperator(tp.xy, kernel, canvas.shape)
-        settings = PaperSolverSettings(max_refinements=s.max_refinements, tolerance=s.tolerance)
+        record: SolveRecord | LsqRecord
+        if s.solver == "paper":
+            settings = PaperSolverSettings(max_refinements=s.max_refinements, tolerance=s.tolerance)
 
-        def solver_progress(f: float, p: int = p) -> None:
-            report(f"pass {p + 1}", (p + f) / passes)
+            def solver_progress(f: float, p: int = p) -> None:
+                report(f"pass {p + 1}", (p + f) / passes)
 
-        dwell, record = solve_paper(iti, op, tp.step_lengths(), vmax_px, settings, progress=solver_progress)
+            dwell, record = solve_paper(iti, op, tp.step_lengths(), vmax_px, settings, progress=solver_progress)
+        else:
+            report(f"pass {p + 1}", p / passes)
+            dwell, on, record = solve_lsq(iti, tp.xy, tp.step_lengths(), stroke, ppm, vmax_px,
+                                          LsqSettings(over_weight=s.over_weight if last else s.over_weight_early))
+            tp, dwell = tp.keep(on), dwell[on]
+            op = DepositOperator(tp.xy, kernel, canvas.shape)
+            if len(tp) == 0:
+                break
         canvas = np.minimum(canvas + op.apply(dwell), 1.0)
         parts.append(tp)
         dwells.append(dwell)
@@ -210,7 +225,7 @@ def plan(target: Target, profile: SprayProfile, settings: PlanSettings = PlanSet
                 progress(f"{label} {what}", (k + fraction) / len(strokes))
 
         report("paths", 0.0)
-        layer, canvas = _plan_layer(target, canvas, stroke, settings, raster, report)
+        layer, canvas = _plan_layer(target, canvas, stroke, settings, raster, k == len(strokes) - 1, report)
         layers.append(layer)
     if progress:
         progress("done", 1.0)

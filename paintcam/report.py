@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -32,7 +33,7 @@ def _layer_entry(plan: Plan, k: int) -> dict[str, Any]:
         "speed_mm_s": {"min": float(speed.min()) if len(speed) else 0.0,
                        "median": float(np.median(speed)) if len(speed) else 0.0,
                        "max": float(speed.max()) if len(speed) else 0.0},
-        "solver": [{"gop": r.gop, "rows": r.rows, "stop": r.stop} for r in layer.solver_records],
+        "solver": [asdict(r) for r in layer.solver_records],
     }
 
 

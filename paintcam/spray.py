@@ -195,8 +195,8 @@ def _check(p: SprayProfile, path: Path) -> None:
         raise ProfileError(f"spray profile {path}: {'; '.join(problems)}")
 
 
-def stroke_kernel(stroke: Stroke, px_per_mm: float) -> np.ndarray:
-    """The stroke's rate sampled on the canvas grid: a square float32 array (intensity / s), odd size.
+def stroke_kernel(stroke: Stroke, px_per_mm: float, dtype: type = np.float32) -> np.ndarray:
+    """The stroke's rate sampled on the canvas grid: a square array (intensity / s), odd size.
 
     Entry ``[dy + h, dx + h]`` is the rate at a pixel offset ``(dx, dy)`` from the nozzle axis; zero beyond
     the truncation radius.
@@ -208,4 +208,4 @@ def stroke_kernel(stroke: Stroke, px_per_mm: float) -> np.ndarray:
     r2 = d[None, :] ** 2 + d[:, None] ** 2
     k = stroke.peak_rate_per_s * np.exp(-r2 / (2.0 * sigma_px * sigma_px))
     k[r2 > radius_px * radius_px + 1e-9] = 0.0
-    return k.astype(np.float32)
+    return k.astype(dtype)

@@ -60,9 +60,9 @@ class DepositOperator:
         self._mt = self._m.T.tocsr()
 
     def apply(self, dwell: np.ndarray) -> np.ndarray:
-        """Deposit (float32 grid of ``shape``) of ``dwell`` (s) at every point."""
+        """Deposit (grid of ``shape``, in the kernel's precision) of ``dwell`` (s) at every point."""
         grid = (self._m @ np.asarray(dwell, dtype=np.float64)).reshape(self.shape)
-        return convolve(grid.astype(np.float32), self.kernel)
+        return convolve(grid, self.kernel)
 
     def adjoint(self, grid: np.ndarray) -> np.ndarray:
         """``A^T``: sensitivity of ``sum(grid * apply(t))`` to every dwell."""
