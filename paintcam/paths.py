@@ -58,27 +58,29 @@ class Toolpath:
     def path(self, p: int) -> np.ndarray:
         return self.xy[self.offsets[p]:self.offsets[p + 1]]
 
-    def keep(self, on: np.ndarray) -> Toolpath:
+    def keep(self, on: np.ndarray) -> tuple[Toolpath, np.ndarray]:
         """Only the points where ``on``: a path splits where points are dropped (the spray goes off).
 
-        A ring with dropped points becomes open paths that start right after a dropped point.
+        A ring with dropped points becomes open paths that start right after a dropped point. Returns the
+        new toolpath and, for each of its points, the index of the point it was (to carry values along).
         """
-        paths, closed = [], []
+        pieces, closed = [], []
         for p in range(self.n_paths):
             a, b = self.offsets[p], self.offsets[p + 1]
-            pts, keep = self.xy[a:b], on[a:b]
+            idx, keep = np.arange(a, b), on[a:b]
             if keep.all():
-                paths.append(pts)
+                pieces.append(idx)
                 closed.append(bool(self.closed[p]))
                 continue
             if self.closed[p]:
                 first_off = int(np.argmin(keep))
-                pts, keep = np.roll(pts, -first_off, axis=0), np.roll(keep, -first_off)
+                idx, keep = np.roll(idx, -first_off), np.roll(keep, -first_off)
             edges = np.flatnonzero(np.diff(np.concatenate([[0], keep.astype(np.int8), [0]])))
             for s, e in zip(edges[::2], edges[1::2]):
-                paths.append(pts[s:e])
+                pieces.append(idx[s:e])
                 closed.append(False)
-        return Toolpath.from_paths(paths, closed)
+        order = np.concatenate(pieces) if pieces else np.zeros(0, dtype=np.int64)
+        return Toolpath.from_paths([self.xy[i] for i in pieces], closed), order
 
     def scaled(self, factor: float, shift: float = 0.0) -> Toolpath:
         return Toolpath(self.xy * factor + shift, self.offsets, self.closed)

@@ -12,12 +12,13 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from .canvas import TOLERANCE, mm_to_px
 from .errors import InputError
 from .lsq import LsqRecord, LsqSettings, solve_lsq
-from .paths import Toolpath, min_fill, pocket_paths, raster_paths, region_mask
+from .paths import Toolpath, disk, min_fill, pocket_paths, raster_paths, region_mask
 from .spray import SprayProfile, Stroke, stroke_kernel
 from .target import Target
 from .timing import DepositOperator, PaperSolverSettings, SolveRecord, solve_paper
@@ -149,8 +150,8 @@ def _concat(parts: list[Toolpath]) -> Toolpath:
     return Toolpath.from_paths(paths, closed)
 
 
-def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSettings, raster: bool, last: bool,
-                report: Callable[[str, float], None]) -> tuple[Layer, np.ndarray]:
+def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSettings, raster: bool,
+                next_stroke: Stroke | None, report: Callable[[str, float], None]) -> tuple[Layer, np.ndarray]:
     ppm = target.px_per_mm
     spacing_mm = s.spacing_sigma * stroke.sigma_mm
     spacing_px = spacing_mm * ppm
@@ -163,15 +164,21 @@ def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSetti
     records: list[SolveRecord | LsqRecord] = []
     position = np.zeros(2)
     passes = 1 if raster else s.max_passes
+    lsq = s.solver == "lsq"
     for p in range(passes):
         iti = np.maximum(target.intensity - canvas, 0.0)
+        if lsq and next_stroke is not None:
+            # leave headroom: aim at the least need within the next stroke's disk, which that stroke fills
+            iti = cv2.erode(iti, disk(next_stroke.diameter_mm * ppm), borderType=cv2.BORDER_REPLICATE)
         if raster:
             mask = region_mask(iti, threshold, None)
             if not mask.any():
                 break
             tp = raster_paths(mask, spacing_px, s.step_px)
         else:
-            mask = region_mask(iti, threshold, stroke.diameter_mm * ppm)
+            # the paper removes details smaller than the stroke; lsq's last layer paints them as it can
+            opening = None if lsq and next_stroke is None else stroke.diameter_mm * ppm
+            mask = region_mask(iti, threshold, opening)
             if mask.sum() < disk_area_px:
                 break
             tp = pocket_paths(mask, spacing_px, s.step_px, start=position)
@@ -189,8 +196,10 @@ def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSetti
         else:
             report(f"pass {p + 1}", p / passes)
             dwell, on, record = solve_lsq(iti, tp.xy, tp.step_lengths(), stroke, ppm, vmax_px,
-                                          LsqSettings(over_weight=s.over_weight if last else s.over_weight_early))
-            tp, dwell = tp.keep(on), dwell[on]
+                                          LsqSettings(over_weight=s.over_weight if next_stroke is None
+                                                      else s.over_weight_early))
+            tp, order = tp.keep(on)
+            dwell = dwell[order]
             op = DepositOperator(tp.xy, kernel, canvas.shape)
             if len(tp) == 0:
                 break
@@ -225,7 +234,8 @@ def plan(target: Target, profile: SprayProfile, settings: PlanSettings = PlanSet
                 progress(f"{label} {what}", (k + fraction) / len(strokes))
 
         report("paths", 0.0)
-        layer, canvas = _plan_layer(target, canvas, stroke, settings, raster, k == len(strokes) - 1, report)
+        following = strokes[k + 1] if k + 1 < len(strokes) else None
+        layer, canvas = _plan_layer(target, canvas, stroke, settings, raster, following, report)
         layers.append(layer)
     if progress:
         progress("done", 1.0)

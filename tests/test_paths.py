@@ -134,3 +134,16 @@ def test_toolpath_step_lengths_of_open_and_closed_paths():
                              [False, True])
     np.testing.assert_allclose(tp.step_lengths(), [0.5, 1.5, 1.0, 1.0 + np.sqrt(2), 2.0, 1.0 + np.sqrt(2)])
     np.testing.assert_allclose(tp.path_lengths(), [3.0, 4 + 2 * np.sqrt(2)])
+
+
+def test_keep_splits_paths_and_carries_values():
+    tp = Toolpath.from_paths([np.arange(12.0).reshape(6, 2), np.arange(10.0).reshape(5, 2)], [True, False])
+    on = np.array([1, 1, 0, 1, 1, 1, 1, 0, 1, 1, 0], bool)
+    kept, order = tp.keep(on)
+    # the ring opens right after its dropped point: 3, 4, 5, 0, 1; the open path splits into 6 | 8, 9
+    assert [list(kept.offsets)] == [[0, 5, 6, 8]] and not kept.closed.any()
+    np.testing.assert_array_equal(order, [3, 4, 5, 0, 1, 6, 8, 9])
+    np.testing.assert_array_equal(kept.xy, tp.xy[order])
+    whole, same = tp.keep(np.ones(11, bool))
+    np.testing.assert_array_equal(same, np.arange(11))
+    np.testing.assert_array_equal(whole.closed, tp.closed)
