@@ -59,47 +59,53 @@ class LsqRecord:
 
 
 class _Problem:
-    """The layer's least-squares problem on one grid."""
+    """The layer's least-squares problem on one grid, on the pixels the path reaches (vectors of them)."""
 
     def __init__(self, iti: np.ndarray, uv: np.ndarray, kernel: np.ndarray, over_weight: float,
                  margin: float = 0.0):
         self.op = DepositOperator(uv, kernel, iti.shape)
-        self.iti = iti.astype(np.float32)
         self.over_weight = float(over_weight)
         self.margin = float(margin)
         touched = (self.op._m @ np.ones(len(uv)) > 0).reshape(iti.shape).astype(np.float32)
         # every pixel the stroke reaches from some point: the region dilated by the stroke
-        self.inside = (convolve(touched, (kernel > 0).astype(np.float32)) > 0.5).astype(np.float32)
+        inside = convolve(touched, (kernel > 0).astype(np.float32)) > 0.5
+        self.idx = np.flatnonzero(inside)
+        self.iti = iti.ravel()[self.idx].astype(np.float32)
+        self._grid = np.zeros(iti.size, dtype=np.float32)
         # Jacobi scaling: diag(A^T A) over the pixels in the objective
-        diag = self.op._mt @ convolve(self.inside, kernel * kernel).ravel().astype(np.float64)
+        diag = self.op._mt @ convolve(inside.astype(np.float32), kernel * kernel).ravel().astype(np.float64)
         self.scale = 1.0 / np.sqrt(np.maximum(diag, 1e-12 * max(float(diag.max(initial=0.0)), 1e-30)))
 
     def _slope(self, r: np.ndarray) -> np.ndarray:
         """d(misfit)/d(residual) per pixel: under-paint r < 0, over-paint beyond -margin weighted."""
-        return (np.minimum(r, 0.0) + self.over_weight * np.maximum(r + self.margin, 0.0)) * self.inside
+        return np.minimum(r, 0.0) + self.over_weight * np.maximum(r + self.margin, 0.0)
 
     def _curvature(self, r: np.ndarray) -> np.ndarray:
-        return ((r < 0).astype(np.float32) + self.over_weight * (r > -self.margin)) * self.inside
+        return (r < 0) + self.over_weight * (r > -self.margin)
+
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        """The deposit of scaled dwells ``x`` on the objective's pixels."""
+        return self.op.apply(x * self.scale).ravel()[self.idx]
 
     def residual(self, x: np.ndarray) -> np.ndarray:
-        return self.op.apply(x * self.scale) - self.iti
+        return self.forward(x) - self.iti
 
     def gradient(self, r: np.ndarray) -> np.ndarray:
-        return self.op.adjoint(self._slope(r).astype(np.float32)) * self.scale
+        self._grid[self.idx] = self._slope(r)
+        return self.op.adjoint(self._grid.reshape(self.op.shape)) * self.scale
 
     def misfit(self, r: np.ndarray) -> float:
-        r = r.astype(np.float64)
         under = np.minimum(r, 0.0)
         over = np.maximum(r + self.margin, 0.0)
-        return 0.5 * float(np.sum((under * under + self.over_weight * over * over) * self.inside))
+        return 0.5 * (float(under @ under) + self.over_weight * float(over @ over))
 
     def line_minimum(self, r: np.ndarray, q: np.ndarray) -> float:
         """argmin over [0, 1] of f(r + lam q), f convex piecewise quadratic: safeguarded Newton."""
         lam = 0.0
         for _ in range(6):
             z = r + lam * q
-            d1 = float(np.sum(self._slope(z) * q, dtype=np.float64))
-            d2 = float(np.sum(self._curvature(z) * q * q, dtype=np.float64))
+            d1 = float(self._slope(z) @ q)
+            d2 = float(self._curvature(z) @ (q * q))
             if d2 <= 0:
                 break
             new = min(1.0, max(0.0, lam - d1 / d2))
@@ -122,7 +128,7 @@ class _Problem:
             d = np.clip(x - step * g, lower, upper) - x
             if float(g @ d) >= 0.0:
                 break
-            q = self.op.apply(d * self.scale)
+            q = self.forward(d)
             lam = self.line_minimum(r, q)
             if lam <= 0.0:
                 break

@@ -167,12 +167,44 @@ def _rotate_to_nearest(ring: np.ndarray, pos: np.ndarray) -> np.ndarray:
     return np.roll(ring, -k, axis=0)
 
 
-def _nearest(rings: list[np.ndarray], pos: np.ndarray) -> int:
-    """Index of the ring nearest ``pos``, judged on up to 16 vertices of each: enough to choose a visit."""
-    probes = [r[:: max(1, len(r) // 16)] for r in rings]
-    owner = np.repeat(np.arange(len(rings)), [len(p) for p in probes])
-    pts = np.concatenate(probes)
-    return int(owner[np.argmin(np.hypot(pts[:, 0] - pos[0], pts[:, 1] - pos[1]))])
+class _Picker:
+    """Greedy nearest-first visiting of rings, judged on up to 16 vertices of each (a k-d tree)."""
+
+    def __init__(self, items: list, ring_of=lambda item: item):
+        self.items = items
+        self.visited = np.zeros(len(items), dtype=bool)
+        self._ring_of = ring_of
+        self._build()
+
+    def _build(self) -> None:
+        from scipy.spatial import cKDTree
+
+        left = np.flatnonzero(~self.visited)
+        probes = [self._ring_of(self.items[i])[:: max(1, len(self._ring_of(self.items[i])) // 16)] for i in left]
+        self._owner = np.repeat(left, [len(p) for p in probes])
+        self._tree = cKDTree(np.concatenate(probes)) if probes else None
+        self._left_at_build = len(left)
+
+    def __bool__(self) -> bool:
+        return not self.visited.all()
+
+    def pop(self, pos: np.ndarray):
+        """The unvisited item nearest ``pos``; it is marked visited."""
+        left = int((~self.visited).sum())
+        if left < 0.5 * self._left_at_build:
+            self._build()
+        k = 8
+        while True:
+            n = len(self._owner)
+            _, idx = self._tree.query(pos, k=min(k, n))
+            idx = np.atleast_1d(idx)
+            owners = self._owner[idx[idx < n]]
+            fresh = owners[~self.visited[owners]]
+            if len(fresh):
+                i = int(fresh[0])
+                self.visited[i] = True
+                return self.items[i]
+            k *= 4
 
 
 @dataclass
@@ -181,11 +213,12 @@ class _Component:
     children: list[_Component]
 
 
-def _contours(mask: np.ndarray) -> list[list[tuple[int, int]]]:
-    """Region boundaries for pyclipper: outer contours positively oriented, holes negatively."""
+def _contour_groups(mask: np.ndarray) -> list[list[list[tuple[int, int]]]]:
+    """Region boundaries for pyclipper, one group per connected region: its outer contour (positively
+    oriented) and its holes (negatively oriented). Regions are offset separately: they cannot interact."""
     contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    paths = []
-    for c, h in zip(contours, hierarchy[0] if hierarchy is not None else []):
+    groups: dict[int, list[list[tuple[int, int]]]] = {}
+    for i, (c, h) in enumerate(zip(contours, hierarchy[0] if hierarchy is not None else [])):
         pts = [(int(p[0][0] * _SCALE), int(p[0][1] * _SCALE)) for p in c]
         if len(pts) < 3:  # a 1- or 2-pixel sliver: a tiny square around it, so that offsets see it
             x, y = pts[0]
@@ -194,8 +227,8 @@ def _contours(mask: np.ndarray) -> list[list[tuple[int, int]]]:
         outer = h[3] < 0
         if pyclipper.Orientation(pts) != outer:
             pts.reverse()
-        paths.append(pts)
-    return paths
+        groups.setdefault(i if outer else int(h[3]), []).append(pts)
+    return list(groups.values())
 
 
 def _level_components(tree: pyclipper.PyPolyNode) -> list[_Component]:
@@ -234,19 +267,21 @@ def pocket_paths(mask: np.ndarray, spacing_px: float, step_px: float,
     """
     if not mask.any():
         return Toolpath.from_paths([], [])
-    contours = _contours(mask)
-    offsetter = pyclipper.PyclipperOffset()
-    offsetter.ArcTolerance = 0.1 * _SCALE
-    offsetter.AddPaths(contours, pyclipper.JT_ROUND, pyclipper.ET_CLOSEDPOLYGON)
     # Contours run through boundary pixel centres: the region's edge is half a pixel farther out.
     levels: list[list[_Component]] = []
-    inset = 0.5 * spacing_px - 0.5
-    while True:
-        comps = _level_components(offsetter.Execute2(-max(inset, 0.0) * _SCALE))
-        if not comps:
-            break
-        levels.append(comps)
-        inset += spacing_px
+    for group in _contour_groups(mask):
+        offsetter = pyclipper.PyclipperOffset()
+        offsetter.ArcTolerance = 0.1 * _SCALE
+        offsetter.AddPaths(group, pyclipper.JT_ROUND, pyclipper.ET_CLOSEDPOLYGON)
+        inset = 0.5 * spacing_px - 0.5
+        for k in itertools.count():
+            comps = _level_components(offsetter.Execute2(-max(inset, 0.0) * _SCALE))
+            if not comps:
+                break
+            if k == len(levels):
+                levels.append([])
+            levels[k].extend(comps)
+            inset += spacing_px
     for upper, lower in itertools.pairwise(levels):
         labels = _label_map(upper, mask.shape)
         h, w = mask.shape
@@ -265,23 +300,26 @@ def pocket_paths(mask: np.ndarray, spacing_px: float, step_px: float,
 
     # Depth-first: a component's outer ring on the way in, its hole rings on the way out, so that an
     # annulus is painted edge -> middle along its outer rings, then middle -> hole along its hole rings.
-    pending: list[list[_Component]] = [list(levels[0])] if levels else []
+    def outer(c: _Component) -> np.ndarray:
+        return c.rings[0]
+
+    pending: list[_Picker] = [_Picker(levels[0], outer)] if levels else []
     leaving: list[_Component | None] = [None]
     while pending:
         siblings = pending[-1]
         if not siblings:
             pending.pop()
             done = leaving.pop()
-            if done is not None:
-                holes = [resample_closed(r, step_px) for r in done.rings[1:]]
+            if done is not None and len(done.rings) > 1:
+                holes = _Picker([resample_closed(r, step_px) for r in done.rings[1:]])
                 while holes:
-                    paths.append(_rotate_to_nearest(holes.pop(_nearest(holes, pos)), pos))
+                    paths.append(_rotate_to_nearest(holes.pop(pos), pos))
                     pos = paths[-1][0]
             continue
-        comp = siblings.pop(_nearest([c.rings[0] for c in siblings], pos))
+        comp = siblings.pop(pos)
         paths.append(_rotate_to_nearest(resample_closed(comp.rings[0], step_px), pos))
         pos = paths[-1][0]
-        pending.append(list(comp.children))
+        pending.append(_Picker(comp.children, outer))
         leaving.append(comp)
     if not link:
         return Toolpath.from_paths(paths, [True] * len(paths))

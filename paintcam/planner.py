@@ -46,6 +46,8 @@ class PlanSettings:
     max_refinements: int = 10       # paper solver: over-paint refinements per pass
     over_weight: float = 30.0       # lsq solver, last layer: weight of over-paint against under-paint
     over_weight_early: float = 300.0  # lsq solver, earlier layers (their under-paint is left to the next)
+    headroom: float = 1.0           # lsq solver: an early layer aims at the least need within this many
+                                    # of the next stroke's diameters
 
 
 def validate_settings(s: PlanSettings) -> None:
@@ -65,6 +67,7 @@ def validate_settings(s: PlanSettings) -> None:
     positive("spacing_sigma", s.spacing_sigma)
     positive("over_weight", s.over_weight)
     positive("over_weight_early", s.over_weight_early)
+    positive("headroom", s.headroom)
     positive("step_px", s.step_px)
     if s.step_px > 1.0:
         raise InputError(f"step_px must be at most 1 canvas pixel, not {s.step_px:g}")
@@ -169,7 +172,7 @@ def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSetti
         iti = np.maximum(target.intensity - canvas, 0.0)
         if lsq and next_stroke is not None:
             # leave headroom: aim at the least need within the next stroke's disk, which that stroke fills
-            iti = cv2.erode(iti, disk(next_stroke.diameter_mm * ppm), borderType=cv2.BORDER_REPLICATE)
+            iti = cv2.erode(iti, disk(s.headroom * next_stroke.diameter_mm * ppm), borderType=cv2.BORDER_REPLICATE)
         if raster:
             mask = region_mask(iti, threshold, None)
             if not mask.any():
