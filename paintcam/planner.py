@@ -44,9 +44,9 @@ class PlanSettings:
     step_px: float = 1.0            # path points at most this far apart (canvas pixels)
     tolerance: float = TOLERANCE
     max_refinements: int = 10       # paper solver: over-paint refinements per pass
-    over_weight: float = 30.0       # lsq solver, last layer: weight of over-paint against under-paint
+    over_weight: float = 60.0       # lsq solver, last layer: weight of over-paint against under-paint
     over_weight_early: float = 300.0  # lsq solver, earlier layers (their under-paint is left to the next)
-    headroom: float = 1.0           # lsq solver: an early layer aims at the least need within this many
+    headroom: float = 0.3           # lsq solver: an early layer aims at the least need within this many
                                     # of the next stroke's diameters
 
 
