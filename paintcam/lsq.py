@@ -32,7 +32,7 @@ import numpy as np
 
 from .canvas import convolve
 from .spray import Stroke, stroke_kernel
-from .timing import DepositOperator
+from .timing import DepositOperator, projected_bb
 
 __all__ = ["LsqRecord", "LsqSettings", "solve_lsq"]
 
@@ -87,9 +87,6 @@ class _Problem:
         """The deposit of scaled dwells ``x`` on the objective's pixels."""
         return self.op.apply(x * self.scale).ravel()[self.idx]
 
-    def residual(self, x: np.ndarray) -> np.ndarray:
-        return self.forward(x) - self.iti
-
     def gradient(self, r: np.ndarray) -> np.ndarray:
         self._grid[self.idx] = self._slope(r)
         return self.op.adjoint(self._grid.reshape(self.op.shape)) * self.scale
@@ -117,34 +114,8 @@ class _Problem:
 
     def solve(self, x: np.ndarray, lower: np.ndarray, upper: np.ndarray, iterations: int, rtol: float
               ) -> tuple[np.ndarray, float, int]:
-        x = np.clip(x, lower, upper)
-        r = self.residual(x)
-        g = self.gradient(r)
-        f = self.misfit(r)
-        step = 1.0 / max(float(np.abs(g).max(initial=0.0)), 1e-30)
-        quiet = 0
-        it = 0
-        for it in range(1, iterations + 1):
-            d = np.clip(x - step * g, lower, upper) - x
-            if float(g @ d) >= 0.0:
-                break
-            q = self.forward(d)
-            lam = self.line_minimum(r, q)
-            if lam <= 0.0:
-                break
-            x = np.clip(x + lam * d, lower, upper)
-            r = r + lam * q
-            g_new = self.gradient(r)
-            f_new = self.misfit(r)
-            s_vec = lam * d
-            sy = float(s_vec @ (g_new - g))
-            step = float(s_vec @ s_vec) / sy if sy > 0 else 10.0 * step
-            g = g_new
-            quiet = quiet + 1 if f - f_new <= rtol * f else 0
-            f = f_new
-            if quiet >= 5 or f == 0.0:
-                break
-        return x, f, it
+        return projected_bb(x, lower, upper, self.forward, self.gradient, self.misfit, self.line_minimum,
+                            self.iti, iterations, rtol)
 
 
 def _coarse_factor(stroke: Stroke, px_per_mm: float, s: LsqSettings) -> int:

@@ -194,9 +194,11 @@ class _Picker:
         if left < 0.5 * self._left_at_build:
             self._build()
         k = 8
+        tree = self._tree
+        assert tree is not None, "pop() on a picker with nothing left"
         while True:
             n = len(self._owner)
-            _, idx = self._tree.query(pos, k=min(k, n))
+            _, idx = tree.query(pos, k=min(k, n))
             idx = np.atleast_1d(idx)
             owners = self._owner[idx[idx < n]]
             fresh = owners[~self.visited[owners]]

@@ -26,7 +26,7 @@ import numpy as np
 
 from .canvas import TOLERANCE, convolve, splat_matrix
 
-__all__ = ["DepositOperator", "PaperSolverSettings", "SolveRecord", "bounded_lsq", "critical_points", "solve_paper"]
+__all__ = ["DepositOperator", "PaperSolverSettings", "SolveRecord", "bounded_lsq", "critical_points", "projected_bb", "solve_paper"]
 
 _EPS = 1e-6  # tie-break: among pixels with equal ITI / C, prefer the one the stroke reaches most
 
@@ -102,34 +102,37 @@ def critical_points(iti: np.ndarray, op: DepositOperator, ds: np.ndarray, vmax: 
     return k_global, k_local
 
 
-def bounded_lsq(forward: Callable[[np.ndarray], np.ndarray], backward: Callable[[np.ndarray], np.ndarray],
-                b: np.ndarray, lower: np.ndarray, x0: np.ndarray, max_iterations: int,
-                rtol: float = 1e-5) -> np.ndarray:
-    """min 0.5 * ||F x - b||^2 subject to x >= lower, by projected gradient with Barzilai-Borwein steps.
+def projected_bb(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, forward: Callable[[np.ndarray], np.ndarray],
+                 gradient: Callable[[np.ndarray], np.ndarray], misfit: Callable[[np.ndarray], float],
+                 line_minimum: Callable[[np.ndarray, np.ndarray], float], b: np.ndarray, max_iterations: int,
+                 rtol: float) -> tuple[np.ndarray, float, int]:
+    """min misfit(F x - b) subject to lower <= x <= upper, for a convex misfit of the residual.
 
-    ``forward`` is ``F``, ``backward`` its adjoint. Each iteration moves along the projected BB direction
-    ``P(x - a g) - x`` with the exact line minimum of the quadratic (x stays feasible for steps in [0, 1]),
-    so the misfit never grows. Stops after ``max_iterations`` or when an iteration lowers the misfit by
-    less than ``rtol`` of its value over five iterations in a row.
+    Projected gradient with Barzilai-Borwein steps: each iteration moves along ``P(x - a g) - x`` by the
+    step ``line_minimum(r, F d)`` in [0, 1] (x stays feasible on that segment), so the misfit never grows.
+    ``forward`` is ``F`` (linear), ``gradient(r)`` the misfit's gradient in x at residual ``r``. Stops after
+    ``max_iterations``, or when five iterations in a row lower the misfit by less than ``rtol`` of itself.
+    Returns x, the misfit and the iterations done.
     """
-    x = np.maximum(x0, lower)
+    x = np.clip(x, lower, upper)
     r = forward(x) - b
-    g = backward(r)
-    f = 0.5 * float(r @ r)
+    g = gradient(r)
+    f = misfit(r)
     step = 1.0 / max(float(np.abs(g).max(initial=0.0)), 1e-30)
     quiet = 0
-    for _ in range(max_iterations):
-        d = np.maximum(x - step * g, lower) - x
-        gd = float(g @ d)
-        if gd >= 0.0:
+    it = 0
+    for it in range(1, max_iterations + 1):
+        d = np.clip(x - step * g, lower, upper) - x
+        if float(g @ d) >= 0.0:
             break
-        ad = forward(d)
-        curvature = float(ad @ ad)
-        lam = 1.0 if curvature <= 0.0 else min(1.0, -gd / curvature)
-        x = np.maximum(x + lam * d, lower)
-        r = r + lam * ad
-        g_new = backward(r)
-        f_new = 0.5 * float(r @ r)
+        q = forward(d)
+        lam = line_minimum(r, q)
+        if lam <= 0.0:
+            break
+        x = np.clip(x + lam * d, lower, upper)
+        r = r + lam * q
+        g_new = gradient(r)
+        f_new = misfit(r)
         s_vec = lam * d
         sy = float(s_vec @ (g_new - g))
         step = float(s_vec @ s_vec) / sy if sy > 0 else 10.0 * step
@@ -138,6 +141,22 @@ def bounded_lsq(forward: Callable[[np.ndarray], np.ndarray], backward: Callable[
         f = f_new
         if quiet >= 5 or f == 0.0:
             break
+    return x, f, it
+
+
+def bounded_lsq(forward: Callable[[np.ndarray], np.ndarray], backward: Callable[[np.ndarray], np.ndarray],
+                b: np.ndarray, lower: np.ndarray, x0: np.ndarray, max_iterations: int,
+                rtol: float = 1e-5) -> np.ndarray:
+    """min 0.5 * ||F x - b||^2 subject to x >= lower (:func:`projected_bb` with the exact quadratic step).
+
+    ``forward`` is ``F``, ``backward`` its adjoint.
+    """
+    def line_minimum(r: np.ndarray, q: np.ndarray) -> float:
+        qq = float(q @ q)
+        return 1.0 if qq <= 0.0 else min(1.0, max(0.0, -float(r @ q) / qq))
+
+    x, _, _ = projected_bb(x0, lower, np.full_like(lower, np.inf), forward, backward,
+                           lambda r: 0.5 * float(r @ r), line_minimum, b, max_iterations, rtol)
     return x
 
 
