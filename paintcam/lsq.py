@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .canvas import convolve
 from .spray import Stroke, stroke_kernel
 from .timing import DepositOperator, projected_bb
 
@@ -66,15 +65,11 @@ class _Problem:
         self.op = DepositOperator(uv, kernel, iti.shape)
         self.over_weight = float(over_weight)
         self.margin = float(margin)
-        touched = (self.op._m @ np.ones(len(uv)) > 0).reshape(iti.shape).astype(np.float32)
-        # every pixel the stroke reaches from some point: the region dilated by the stroke
-        inside = convolve(touched, (kernel > 0).astype(np.float32)) > 0.5
+        inside = self.op.reach()
         self.idx = np.flatnonzero(inside)
         self.iti = iti.ravel()[self.idx].astype(np.float32)
         self._grid = np.zeros(iti.size, dtype=np.float32)
-        # Jacobi scaling: diag(A^T A) over the pixels in the objective
-        diag = self.op._mt @ convolve(inside.astype(np.float32), kernel * kernel).ravel().astype(np.float64)
-        self.scale = 1.0 / np.sqrt(np.maximum(diag, 1e-12 * max(float(diag.max(initial=0.0)), 1e-30)))
+        self.scale = self.op.column_scale(inside)
 
     def _slope(self, r: np.ndarray) -> np.ndarray:
         """d(misfit)/d(residual) per pixel: under-paint r < 0, over-paint beyond -margin weighted."""

@@ -68,6 +68,20 @@ class DepositOperator:
         """``A^T``: sensitivity of ``sum(grid * apply(t))`` to every dwell."""
         return self._mt @ convolve(grid, self.kernel).ravel().astype(np.float64)
 
+    def reach(self) -> np.ndarray:
+        """Bool grid of every pixel some point's stroke reaches (the path dilated by the stroke)."""
+        touched = (self._m @ np.ones(self._m.shape[1]) > 0).reshape(self.shape).astype(np.float32)
+        return convolve(touched, (self.kernel > 0).astype(self.kernel.dtype)) > 0.5
+
+    def column_scale(self, weights: np.ndarray) -> np.ndarray:
+        """Jacobi scaling ``1 / sqrt(diag(A^T W A))`` for pixel weights ``W`` (a grid).
+
+        The diagonal is taken with the squared kernel spread by the bilinear weights (a close upper bound
+        of the exact one), which is all a preconditioner needs.
+        """
+        diag = self._mt @ convolve(weights.astype(np.float32), self.kernel * self.kernel).ravel().astype(np.float64)
+        return 1.0 / np.sqrt(np.maximum(diag, 1e-12 * max(float(diag.max(initial=0.0)), 1e-30)))
+
 
 def _disk_offsets(kernel: np.ndarray):
     h = kernel.shape[0] // 2
@@ -168,9 +182,7 @@ def _solve_rows(op: DepositOperator, rows: np.ndarray, b: np.ndarray, floor: np.
     convolved with the squared kernel, sampled at the points.
     """
     size = op.shape[0] * op.shape[1]
-    counts = np.bincount(rows, minlength=size).reshape(op.shape).astype(np.float32)
-    diag = op._mt @ convolve(counts, op.kernel * op.kernel).ravel().astype(np.float64)
-    scale = 1.0 / np.sqrt(np.maximum(diag, 1e-12 * max(float(diag.max(initial=0.0)), 1e-30)))
+    scale = op.column_scale(np.bincount(rows, minlength=size).reshape(op.shape))
 
     def forward(x: np.ndarray) -> np.ndarray:
         return op.apply(x * scale).ravel()[rows].astype(np.float64)
