@@ -171,7 +171,8 @@ def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSetti
     for p in range(passes):
         iti = np.maximum(target.intensity - canvas, 0.0)
         if lsq and next_stroke is not None:
-            # leave headroom: aim at the least need within the next stroke's disk, which that stroke fills
+            # headroom: aim at the least need within a disk of `headroom` next-stroke diameters, so that
+            # this stroke leaves the variation at that scale to the finer strokes instead of over-painting
             iti = cv2.erode(iti, disk(s.headroom * next_stroke.diameter_mm * ppm), borderType=cv2.BORDER_REPLICATE)
         if raster:
             mask = region_mask(iti, threshold, None)
@@ -187,9 +188,9 @@ def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSetti
             tp = pocket_paths(mask, spacing_px, s.step_px, start=position)
         if len(tp) == 0:
             break
-        op = DepositOperator(tp.xy, kernel, canvas.shape)
         record: SolveRecord | LsqRecord
         if s.solver == "paper":
+            op = DepositOperator(tp.xy, kernel, canvas.shape)
             settings = PaperSolverSettings(max_refinements=s.max_refinements, tolerance=s.tolerance)
 
             def solver_progress(f: float, p: int = p) -> None:
