@@ -82,3 +82,19 @@ def test_black_picture_is_painted_to_saturation():
     canvas = simulate(p)[-1]
     assert canvas.max() <= 1.0
     assert float(canvas[10:-10, 10:-10].mean()) > 0.9
+
+
+def test_lsq_solver_plans_within_limits_and_beats_the_paper_solver_on_rmse(blob_plan, tmp_path):
+    target, paper = blob_plan
+    settings = PlanSettings(strokes_mm=(24.0, 8.0), vmax_mm_s=500.0, solver="lsq")
+    p = plan(target, PROFILE, settings)
+    for layer in p.layers:
+        assert len(layer.paths) > 0
+        assert np.all(layer.speed_mm_s() <= 500.0 * (1 + 1e-9))
+        assert np.all(layer.dwell_s > 0)  # switched-off points are dropped, not kept at zero
+    q_lsq = quality(simulate(p)[-1], target.intensity)
+    q_paper = quality(simulate(paper)[-1], target.intensity)
+    assert q_lsq.rmse < q_paper.rmse
+    assert q_lsq.overpaint_fraction < 0.15
+    write_plan(tmp_path / "plan.npz", p)
+    np.testing.assert_array_equal(simulate(read_plan(tmp_path / "plan.npz"))[-1], simulate(p)[-1])
