@@ -68,10 +68,11 @@ def read_plan(path: str | Path) -> Plan:
                 paths = Toolpath(z[f"layer{k}_xy_mm"], z[f"layer{k}_offsets"], z[f"layer{k}_closed"])
                 layers.append(Layer(stroke, paths, z[f"layer{k}_dwell_s"], lm["passes"], lm["spacing_mm"],
                                     lm["threshold"]))
-    except (OSError, ValueError, KeyError) as exc:
-        raise InputError(f"plan '{path}': cannot be read ({exc})") from None
-    settings = dict(meta["settings"])
-    settings["strokes_mm"] = tuple(settings["strokes_mm"])
+        settings = dict(meta["settings"])
+        settings["strokes_mm"] = tuple(settings["strokes_mm"])
+        plan_settings = PlanSettings(**settings)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"plan '{path}': cannot be read ({exc}); was it written by another paintcam "
+                         "version?") from None
     c = meta["canvas"]
-    return Plan(c["width_px"], c["height_px"], c["px_per_mm"], tuple(layers), PlanSettings(**settings),
-                meta["spray"])
+    return Plan(c["width_px"], c["height_px"], c["px_per_mm"], tuple(layers), plan_settings, meta["spray"])

@@ -98,3 +98,15 @@ def test_lsq_solver_plans_within_limits_and_beats_the_paper_solver_on_rmse(blob_
     assert q_lsq.overpaint_fraction < 0.15
     write_plan(tmp_path / "plan.npz", p)
     np.testing.assert_array_equal(simulate(read_plan(tmp_path / "plan.npz"))[-1], simulate(p)[-1])
+
+
+def test_reading_something_that_is_no_plan(tmp_path):
+    from paintcam.errors import InputError
+
+    f = tmp_path / "x.npz"
+    np.savez(f, format=np.array("other/1"))
+    with pytest.raises(InputError, match="not a paintcam-plan/1 file"):
+        read_plan(f)
+    f.write_bytes(b"garbage")
+    with pytest.raises(InputError, match="cannot be read"):
+        read_plan(f)
