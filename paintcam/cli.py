@@ -18,14 +18,14 @@ from .planner import SOLVERS, STRATEGIES, PlanSettings
 __all__ = ["cli", "main"]
 
 
-def _parse_strokes(text: str) -> tuple[float, ...]:
+def _parse_strokes(text: str, option: str = "--strokes-mm") -> tuple[float, ...]:
     try:
         values = tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
         raise click.BadParameter(f"expected comma-separated diameters in mm such as 81,27,9, not '{text}'",
-                                 param_hint="'--strokes-mm'") from None
+                                 param_hint=f"'{option}'") from None
     if not values:
-        raise click.BadParameter("give at least one diameter (mm)", param_hint="'--strokes-mm'")
+        raise click.BadParameter("give at least one diameter (mm)", param_hint=f"'{option}'")
     return values
 
 
@@ -82,24 +82,32 @@ def cli() -> None:
 @click.option("--spray", default="paper-2015", show_default=True,
               help="Spray profile: a name under calibration/ or the path of a profile .toml.")
 @click.option("--strokes-mm", default="81,27,9", show_default=True,
-              help="Stroke diameters in mm (twice the truncation radius), largest first, comma-separated.")
+              help="Stroke diameters in mm (twice the truncation radius), largest first, comma-separated; "
+                   "or 'auto': plan schedules of 3 to 7 diameters across --stroke-range-mm and keep the "
+                   "fastest within --quality (several times the work; draws front.png).")
+@click.option("--stroke-range-mm", default="9,81", show_default=True,
+              help="With --strokes-mm auto: smallest and largest stroke diameter in mm.")
+@click.option("--quality", type=float, default=1.10, show_default=True,
+              help="With --strokes-mm auto: the largest RMSE allowed, as a multiple of the RMSE of the "
+                   "raster at the smallest stroke (1 = as good as the raster; higher = faster).")
 @click.option("--vmax-mm-s", type=float, default=1000.0, show_default=True,
               help="Speed limit of the gun along the path, mm/s. Sets the shortest dwell per point.")
 @click.option("--strategy", type=click.Choice(STRATEGIES), default="layered", show_default=True,
               help="layered: strokes of decreasing size over offset rings. raster: printer-like "
                    "serpentine lines at the smallest stroke (the paper's comparator).")
-@click.option("--solver", type=click.Choice(SOLVERS), default="paper", show_default=True,
-              help="Dwell-time solver. paper: the 2015 paper's critical points with over-paint refinement. "
-                   "lsq: asymmetric least squares over every pixel (over-paint weighs more); faster and "
-                   "closer in RMSE, but over-paints more for now (see docs/benchmarks.md).")
-@click.option("--max-passes", type=click.IntRange(1, 10), default=PlanSettings.max_passes, show_default=True,
-              help="Sub-iterations per layer, while regions at that stroke size remain.")
+@click.option("--solver", type=click.Choice(SOLVERS), default="lsq", show_default=True,
+              help="Dwell-time solver. lsq: asymmetric least squares over every pixel the strokes reach "
+                   "(over-paint weighs more than under-paint). paper: the 2015 paper's critical points "
+                   "with over-paint refinement (slower, coarser; see docs/benchmarks.md).")
+@click.option("--max-passes", type=click.IntRange(1, 10), default=None,
+              help="Sub-iterations per layer, while regions at that stroke size remain "
+                   "[default: 2 with --solver paper, 1 with lsq].")
 @click.option("--compare-raster", is_flag=True,
               help="Also plan the raster baseline and report the paint-time ratio (doubles the work).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
 def plan_cmd(image: Path, out_dir: Path, width_mm: float | None, px_per_mm: float, spray: str,
-             strokes_mm: str, vmax_mm_s: float, strategy: str, solver: str, max_passes: int,
-             compare_raster: bool, quiet: bool) -> None:
+             strokes_mm: str, stroke_range_mm: str, quality: float, vmax_mm_s: float, strategy: str,
+             solver: str, max_passes: int, compare_raster: bool, quiet: bool) -> None:
     """Plan IMAGE (PNG, JPEG or TIFF; 8/16-bit; gray, RGB or RGBA on white) into layered tool-paths.
 
     Writes to the job folder: report.json (paint time in s, quality, per-layer figures), plan.npz (paths
@@ -109,11 +117,26 @@ def plan_cmd(image: Path, out_dir: Path, width_mm: float | None, px_per_mm: floa
     """
     from .job import plan_job
 
-    settings = PlanSettings(strokes_mm=_parse_strokes(strokes_mm), vmax_mm_s=vmax_mm_s, strategy=strategy,
+    from .schedule import AutoSettings
+
+    auto = None
+    if strokes_mm.strip().lower() == "auto":
+        if strategy == "raster":
+            raise click.BadParameter("'auto' chooses layered schedules; give a diameter with --strategy raster",
+                                     param_hint="'--strokes-mm'")
+        lo_hi = _parse_strokes(stroke_range_mm, "--stroke-range-mm")
+        if len(lo_hi) != 2:
+            raise click.BadParameter(f"expected two diameters, smallest first, such as 9,81, not '{stroke_range_mm}'",
+                                     param_hint="'--stroke-range-mm'")
+        auto = AutoSettings(range_mm=(lo_hi[0], lo_hi[1]), quality=quality)
+        strokes = PlanSettings.strokes_mm
+    else:
+        strokes = _parse_strokes(strokes_mm)
+    settings = PlanSettings(strokes_mm=strokes, vmax_mm_s=vmax_mm_s, strategy=strategy,
                             solver=solver, max_passes=max_passes)
     with _Bar("planning", quiet) as bar:
         report = plan_job(image, out_dir, settings, spray=spray, width_mm=width_mm, px_per_mm=px_per_mm,
-                          compare_raster=compare_raster, progress=bar)
+                          compare_raster=compare_raster, progress=bar, auto=auto)
     if not quiet:
         _summary(report, out_dir)
 
@@ -136,6 +159,10 @@ def _summary(report: dict, out_dir: Path) -> None:
     console.print(f"paint time {report['paint_time_s']:,.0f} s (+ travel ~{report['travel_time_s_at_vmax']:,.0f} s)"
                   f" | RMSE {q['rmse']:.4f}  SSIM {q['ssim']:.3f}  over-paint {100 * q['overpaint_fraction']:.2f} %"
                   f" | compute {report['compute_s']:.1f} s")
+    sched = report.get("schedule")
+    if sched:
+        console.print(f"auto: chose {'/'.join(f'{d:g}' for d in sched['chosen'])} mm of "
+                      f"{len(sched['candidates'])} schedules (RMSE bound {sched['rmse_bound']:.4f}); see front.png")
     base = report.get("raster_baseline")
     if base:
         ratio = base["paint_time_ratio"]

@@ -20,6 +20,7 @@ from .jobio import write_figure, write_json, write_png
 from .planio import write_plan
 from .planner import Plan, PlanSettings, plan, simulate, validate_settings
 from .report import plan_report
+from .schedule import AutoSettings, choose_schedule, validate_auto
 from .spray import load_profile
 from .target import load_gray, make_target
 
@@ -39,15 +40,19 @@ def _check_output_dir(out_dir: Path) -> None:
 
 
 def _peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    # the largest of this process and its workers (--strokes-mm auto plans in worker processes)
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return max(own, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024.0
 
 
 def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | None = None,
              spray: str = "paper-2015", width_mm: float | None = None, px_per_mm: float = 1.0,
-             compare_raster: bool = False, progress: Progress | None = None) -> dict[str, Any]:
+             compare_raster: bool = False, progress: Progress | None = None,
+             auto: AutoSettings | None = None) -> dict[str, Any]:
     """``paintcam plan``: image -> plan, simulated canvas, pictures and report in ``out_dir``.
 
     ``width_mm``: canvas width (default: one mm per image pixel); ``px_per_mm``: canvas grid density.
+    ``auto``: choose the strokes (``settings.strokes_mm`` is ignored); the raster baseline comes with it.
     Returns the report (also written as ``report.json``).
     """
     started = time.perf_counter()
@@ -55,8 +60,11 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
     settings = settings or PlanSettings()
     validate_settings(settings)
     profile = load_profile(spray)
-    for d in settings.strokes_mm:
-        profile.stroke_for_diameter(d)
+    if auto is not None:
+        validate_auto(auto, profile)
+    else:
+        for d in settings.strokes_mm:
+            profile.stroke_for_diameter(d)
     _check_output_dir(out)
     gray = load_gray(image)
     target = make_target(gray, float(gray.shape[1]) if width_mm is None else width_mm, px_per_mm)
@@ -67,27 +75,39 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
             return None
         return lambda what, f: progress(f"{prefix}{what}", lo + (hi - lo) * f)
 
-    result = plan(target, profile, settings, progress=part(0.0, share))
+    extra: dict[str, Any] = {"image": str(image)}
+    choice = None
+    if auto is not None:
+        choice = choose_schedule(target, profile, settings, auto, progress=part(0.0, 0.85, "auto: "))
+        result = choice.plan
+        extra["schedule"] = choice.as_dict()
+        extra["raster_baseline"] = _baseline(result, choice.raster_plan, target.intensity)
+    else:
+        result = plan(target, profile, settings, progress=part(0.0, share))
+        if compare_raster and settings.strategy != "raster":
+            raster = plan(target, profile, replace(settings, strategy="raster"),
+                          progress=part(share, 0.85, "raster baseline: "))
+            extra["raster_baseline"] = _baseline(result, raster, target.intensity)
     canvases = simulate(result)
     final = canvases[-1] if canvases else np.zeros_like(target.intensity)
-    extra: dict[str, Any] = {"image": str(image)}
-    if compare_raster and settings.strategy != "raster":
-        raster = plan(target, profile, replace(settings, strategy="raster"),
-                      progress=part(share, 0.85, "raster baseline: "))
-        raster_canvas = simulate(raster)[-1]
-        from .canvas import quality
-
-        rq = quality(raster_canvas, target.intensity).as_dict()
-        extra["raster_baseline"] = {
-            "paint_time_s": raster.paint_time_s,
-            "path_length_mm": sum(layer.path_length_mm for layer in raster.layers),
-            "quality": rq,
-            "paint_time_ratio": result.paint_time_s / raster.paint_time_s if raster.paint_time_s else None,
-        }
     if progress:
         progress("writing the job folder", 0.88)
     report = plan_report(result, target.intensity, final, 0.0, **extra)
+    if choice is not None and not choice.met:
+        report["messages"].append(
+            f"no schedule reached RMSE {choice.quality:g} x the raster's ({choice.quality * choice.raster.rmse:.4f}); "
+            f"kept the closest, {'/'.join(f'{d:g}' for d in choice.chosen.strokes_mm)} mm (RMSE "
+            f"{choice.chosen.rmse:.4f}); raise --quality or widen --stroke-range-mm")
+    front = None
+    if choice is not None:
+        from . import plots
+
+        sch = extra["schedule"]
+        front = plots.front_figure(sch["candidates"], sch["raster"], sch["chosen"], sch["rmse_bound"])
     files = _write_plan_folder(out, result, target.intensity, canvases)
+    if front is not None:
+        write_figure(out / "front.png", front)
+        files.append("front.png")
     if progress:
         progress("done", 1.0)
     report["files"] = sorted(files)
@@ -95,6 +115,18 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
     report["peak_rss_mb"] = _peak_rss_mb()
     write_json(out / "report.json", report)
     return report
+
+
+def _baseline(result: Plan, raster: Plan, target: np.ndarray) -> dict[str, Any]:
+    """The raster baseline's figures for the report, and the plan's paint-time ratio to it."""
+    from .canvas import quality
+
+    return {
+        "paint_time_s": raster.paint_time_s,
+        "path_length_mm": sum(layer.path_length_mm for layer in raster.layers),
+        "quality": quality(simulate(raster)[-1], target).as_dict(),
+        "paint_time_ratio": result.paint_time_s / raster.paint_time_s if raster.paint_time_s else None,
+    }
 
 
 def _write_plan_folder(out: Path, result: Plan, target: np.ndarray, canvases: list[np.ndarray]) -> list[str]:

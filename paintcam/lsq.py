@@ -40,7 +40,7 @@ __all__ = ["LsqRecord", "LsqSettings", "solve_lsq"]
 class LsqSettings:
     over_weight: float = 30.0        # weight of over-paint relative to under-paint
     switch_off: float = 0.5          # a point whose best dwell is below this fraction of its floor goes off
-    max_iterations: int = 150        # per solve
+    max_iterations: int = 120        # free solve (the floored re-solve gets half)
     refine_iterations: int = 40      # on the full grid after a coarse solve
     rtol: float = 1e-4
     margin: float = 0.0              # over-paint is penalised from ITI - margin up (a safety band)
@@ -70,12 +70,21 @@ class _Problem:
         self.iti = iti.ravel()[self.idx].astype(np.float32)
         self._grid = np.zeros(iti.size, dtype=np.float32)
         self.scale = self.op.column_scale(inside)
+        self._one, self._ow = np.float32(1.0), np.float32(self.over_weight)
+        self._cached: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _weight(self, r: np.ndarray) -> np.ndarray:
+        return np.where(r < 0, self._one, self._ow)
 
     def _slope(self, r: np.ndarray) -> np.ndarray:
         """d(misfit)/d(residual) per pixel: under-paint r < 0, over-paint beyond -margin weighted."""
+        if self.margin == 0.0:
+            return r * self._weight(r)
         return np.minimum(r, 0.0) + self.over_weight * np.maximum(r + self.margin, 0.0)
 
     def _curvature(self, r: np.ndarray) -> np.ndarray:
+        if self.margin == 0.0:
+            return self._weight(r)
         return (r < 0) + self.over_weight * (r > -self.margin)
 
     def forward(self, x: np.ndarray) -> np.ndarray:
@@ -83,10 +92,17 @@ class _Problem:
         return self.op.apply(x * self.scale).ravel()[self.idx]
 
     def gradient(self, r: np.ndarray) -> np.ndarray:
-        self._grid[self.idx] = self._slope(r)
+        slope = self._slope(r)
+        self._cached = (r, slope)  # misfit(r) right after gradient(r) reuses the slope
+        self._grid[self.idx] = slope
         return self.op.adjoint(self._grid.reshape(self.op.shape)) * self.scale
 
     def misfit(self, r: np.ndarray) -> float:
+        if self.margin == 0.0:
+            cached_r, slope = self._cached if self._cached is not None else (None, None)
+            if cached_r is not r:
+                slope = self._slope(r)
+            return 0.5 * float(np.add.reduce(slope * r, dtype=np.float64))
         under = np.minimum(r, 0.0)
         over = np.maximum(r + self.margin, 0.0)
         return 0.5 * (float(under @ under) + self.over_weight * float(over @ over))
@@ -94,10 +110,16 @@ class _Problem:
     def line_minimum(self, r: np.ndarray, q: np.ndarray) -> float:
         """argmin over [0, 1] of f(r + lam q), f convex piecewise quadratic: safeguarded Newton."""
         lam = 0.0
+        qq = q * q
+        z = r
         for _ in range(6):
-            z = r + lam * q
-            d1 = float(self._slope(z) @ q)
-            d2 = float(self._curvature(z) @ (q * q))
+            if self.margin == 0.0:
+                w = self._weight(z)
+                d1 = float((z * w) @ q)
+                d2 = float(w @ qq)
+            else:
+                d1 = float(self._slope(z) @ q)
+                d2 = float(self._curvature(z) @ qq)
             if d2 <= 0:
                 break
             new = min(1.0, max(0.0, lam - d1 / d2))
@@ -105,6 +127,7 @@ class _Problem:
                 lam = new
                 break
             lam = new
+            z = r + np.float32(lam) * q
         return lam
 
     def solve(self, x: np.ndarray, lower: np.ndarray, upper: np.ndarray, iterations: int, rtol: float
@@ -127,10 +150,12 @@ def _two_stage(problem: _Problem, t0: np.ndarray, floor: np.ndarray, s: LsqSetti
     x, f, it = problem.solve(t0 / scale, zero, inf, iterations, s.rtol)
     record.misfit.append(f)
     record.iterations.append(it)
-    on = x * scale >= s.switch_off * floor
+    t = x * scale
+    on = (t >= s.switch_off * floor) & (t > 0.0)  # a point with no length and no dwell is off too
     lower = np.where(on, floor, 0.0) / scale
     upper = np.where(on, np.inf, 0.0)
-    x, f, it = problem.solve(np.maximum(x, lower), lower, upper, iterations, s.rtol)
+    # warm-started from the free solution: it only has to settle the points pinned to their floor
+    x, f, it = problem.solve(np.maximum(x, lower), lower, upper, max(1, iterations // 2), s.rtol)
     record.misfit.append(f)
     record.iterations.append(it)
     return np.where(on, np.maximum(x * scale, floor), 0.0), on  # exact floor despite rounding

@@ -27,6 +27,10 @@ __all__ = ["SOLVERS", "STRATEGIES", "Layer", "Plan", "PlanSettings", "plan", "si
 
 STRATEGIES = ("layered", "raster")
 SOLVERS = ("paper", "lsq")
+# passes per layer when PlanSettings.max_passes is None: the paper's critical-point solver leaves
+# under-paint that a second pass fills; lsq fills its layer in one solve, and a second pass on its spiky
+# leftovers mostly over-paints (cameraman, 800 mm: 6.8 % against 4.3 % of pixels)
+PASSES = {"paper": 2, "lsq": 1}
 
 Progress = Callable[[str, float], None]
 
@@ -38,13 +42,13 @@ class PlanSettings:
     strokes_mm: tuple[float, ...] = (81.0, 27.0, 9.0)
     vmax_mm_s: float = 1000.0
     strategy: str = "layered"
-    solver: str = "paper"
+    solver: str = "lsq"
     spacing_sigma: float = 1.5      # ring / line spacing, in sigmas of the layer's stroke
-    max_passes: int = 2             # sub-iterations per layer
+    max_passes: int | None = None   # sub-iterations per layer; None: the solver's own (PASSES)
     step_px: float = 1.0            # path points at most this far apart (canvas pixels)
     tolerance: float = TOLERANCE
     max_refinements: int = 10       # paper solver: over-paint refinements per pass
-    over_weight: float = 60.0       # lsq solver, last layer: weight of over-paint against under-paint
+    over_weight: float = 80.0       # lsq solver, last layer: weight of over-paint against under-paint
     over_weight_early: float = 300.0  # lsq solver, earlier layers (their under-paint is left to the next)
     headroom: float = 0.3           # lsq solver: an early layer aims at the least need within this many
                                     # of the next stroke's diameters
@@ -75,7 +79,7 @@ def validate_settings(s: PlanSettings) -> None:
         raise InputError(f"--strategy must be one of {', '.join(STRATEGIES)}, not '{s.strategy}'")
     if s.solver not in SOLVERS:
         raise InputError(f"--solver must be one of {', '.join(SOLVERS)}, not '{s.solver}'")
-    if s.max_passes < 1 or s.max_refinements < 0:
+    if (s.max_passes is not None and s.max_passes < 1) or s.max_refinements < 0:
         raise InputError("max_passes must be >= 1 and max_refinements >= 0")
 
 
@@ -166,7 +170,7 @@ def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSetti
     dwells: list[np.ndarray] = []
     records: list[SolveRecord | LsqRecord] = []
     position = np.zeros(2)
-    passes = 1 if raster else s.max_passes
+    passes = 1 if raster else (s.max_passes or PASSES[s.solver])
     lsq = s.solver == "lsq"
     for p in range(passes):
         iti = np.maximum(target.intensity - canvas, 0.0)
@@ -185,7 +189,12 @@ def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSetti
             mask = region_mask(iti, threshold, opening)
             if mask.sum() < disk_area_px:
                 break
-            tp = pocket_paths(mask, spacing_px, s.step_px, start=position)
+            if lsq and next_stroke is None:
+                # the finest layer's region is ragged (no opening): parallel lines cover it evenly, where
+                # offset rings of a ragged region crowd and gap (cameraman: RMSE 0.051 against 0.055)
+                tp = raster_paths(mask, spacing_px, s.step_px)
+            else:
+                tp = pocket_paths(mask, spacing_px, s.step_px, start=position)
         if len(tp) == 0:
             break
         record: SolveRecord | LsqRecord

@@ -10,12 +10,13 @@ import matplotlib
 matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
+import matplotlib.ticker
 import numpy as np
 from matplotlib.collections import LineCollection
 
 from .planner import Plan
 
-__all__ = ["layers_figure", "paths_figure", "speed_figure", "to_gray8", "to_gray16"]
+__all__ = ["front_figure", "layers_figure", "paths_figure", "speed_figure", "to_gray8", "to_gray16"]
 
 
 def to_gray8(intensity: np.ndarray) -> np.ndarray:
@@ -117,5 +118,34 @@ def speed_figure(plan: Plan, excerpt_m: float = 2.0):
         whole.legend(fontsize=7, loc="lower right")
     axes[-1, 0].set_xlabel("painted path length (m)", fontsize=8)
     axes[-1, 1].set_xlabel("painted path length (m)", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def front_figure(candidates: list[dict], raster: dict, chosen: list[float], rmse_bound: float):
+    """Paint time against RMSE of every schedule ``--strokes-mm auto`` planned, with the raster and the bound.
+
+    ``candidates``, ``raster``: dicts with ``strokes_mm``, ``paint_time_s``, ``rmse`` (``Candidate.as_dict``).
+    """
+    fig, ax = plt.subplots(figsize=(7, 4.4), dpi=110)
+    t = np.array([c["paint_time_s"] for c in candidates]) / 3600.0
+    e = np.array([c["rmse"] for c in candidates])
+    ax.plot(t, e, "o", color="tab:blue", label="layered schedules")
+    for c, x, y in zip(candidates, t, e):
+        ax.annotate("/".join(f"{d:g}" for d in c["strokes_mm"]), (x, y), fontsize=7, xytext=(4, 4),
+                    textcoords="offset points")
+        if list(c["strokes_mm"]) == list(chosen):
+            ax.plot([x], [y], "o", ms=12, mfc="none", mec="tab:green", mew=2, label="chosen")
+    ax.plot([raster["paint_time_s"] / 3600.0], [raster["rmse"]], "s", color="tab:gray",
+            label=f"raster at {raster['strokes_mm'][0]:g} mm")
+    ax.axhline(rmse_bound, color="tab:red", ls="--", lw=0.8, label="RMSE bound (--quality)")
+    ax.set_xscale("log")
+    ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}" if v < 10 else ""))
+    ax.set_xlabel("paint time (h, log scale)", fontsize=8)
+    ax.set_ylabel("RMSE of the simulated canvas (intensity)", fontsize=8)
+    ax.set_title("--strokes-mm auto: paint time against quality, diameters in mm", fontsize=9)
+    ax.tick_params(labelsize=7)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     return fig

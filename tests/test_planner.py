@@ -26,7 +26,7 @@ def blob_picture(h=120, w=160):
 @pytest.fixture(scope="module")
 def blob_plan():
     target = make_target(blob_picture(), 160.0, 1.0)
-    settings = PlanSettings(strokes_mm=(24.0, 8.0), vmax_mm_s=500.0)
+    settings = PlanSettings(strokes_mm=(24.0, 8.0), vmax_mm_s=500.0, solver="paper")
     return target, plan(target, PROFILE, settings)
 
 
