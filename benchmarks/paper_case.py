@@ -5,8 +5,9 @@ command (`paintcam plan ... -q`) in a subprocess; wall time and peak RSS are tha
 
     python benchmarks/paper_case.py [--pictures samples/cameraman.png ...] [--out DIR]
 
-Prints one row per picture, solver and strategy; the ratio is the paint time over the raster's with the
-same solver.
+Per picture: the raster at 9 mm (lsq), layered 81/27/9 with the paper's solver and with lsq, and
+--strokes-mm auto over 9-81 mm (with every schedule it planned: the paint-time/RMSE front). Ratios and the
+figures in brackets are against the lsq raster of the same picture.
 """
 
 from __future__ import annotations
@@ -30,9 +31,10 @@ PICTURES = [ROOT / "samples" / n for n in ("cameraman.png", "astronaut.png", "co
 
 
 def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[str]) -> dict:
+    strokes = ["--strokes-mm", "auto", "--stroke-range-mm", "9,81"] if strategy == "auto" else \
+        ["--strokes-mm", "81,27,9", "--strategy", strategy]
     cmd = [sys.executable, "-m", "paintcam", "plan", str(picture), "-o", str(out), "--width-mm", "800",
-           "--strokes-mm", "81,27,9", "--vmax-mm-s", "1000", "--spray", "paper-2015", "--strategy", strategy,
-           "--solver", solver, "-q", *extra]
+           *strokes, "--vmax-mm-s", "1000", "--spray", "paper-2015", "--solver", solver, "-q", *extra]
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True)
@@ -45,33 +47,41 @@ def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[s
     return report
 
 
+RUNS = [("lsq", "raster"), ("paper", "layered"), ("lsq", "layered"), ("lsq", "auto")]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--pictures", nargs="*", type=Path, default=PICTURES)
     ap.add_argument("--out", type=Path, default=None, help="keep the job folders here")
     ap.add_argument("--extra", default="", help="more options for paintcam plan, e.g. '--max-passes 1'")
-    ap.add_argument("--solvers", default="paper,lsq", help="comma-separated solvers to run (raster, then layered)")
     args = ap.parse_args()
-    args.runs = [(solver, strategy) for solver in args.solvers.split(",") for strategy in ("raster", "layered")]
     out_root = args.out or Path(tempfile.mkdtemp(prefix="paintcam-bench-"))
     print(f"# machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
-    print("| picture | strategy | solver | canvas (mm) | paint time (s) | ratio | RMSE | SSIM | over-paint | "
-          "mean pos. excess | floor (s) | wall (s) | peak RSS (MB) |")
+    print("| picture | strategy | solver | strokes (mm) | paint time (s) | ratio | RMSE (x raster) | SSIM (- raster) | "
+          "over-paint (x raster) | mean pos. excess | floor (s) | wall (s) | peak RSS (MB) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for picture in args.pictures:
-        rows = {}
-        for solver, strategy in args.runs:
+        raster = None
+        for solver, strategy in RUNS:
             out = out_root / f"{picture.stem}-{strategy}-{solver}"
-            rows[solver, strategy] = r = run_plan(picture, out, strategy, solver, args.extra.split())
-            q = r["quality"]
+            r = run_plan(picture, out, strategy, solver, args.extra.split())
+            raster = raster or r  # the first run, the lsq raster, is every row's reference
+            q, rq = r["quality"], raster["quality"]
             floor = r["ink"] / LARGEST.ink_rate  # hard floor: all the ink at the 81 mm stroke's rate
-            # the ratio is to the raster planned with the same solver
-            ratio = r["paint_time_s"] / rows[solver, "raster"]["paint_time_s"]
-            c = r["canvas"]
-            print(f"| {picture.name} | {strategy} | {solver} | {c['width_mm']:.0f}x{c['height_mm']:.0f} | "
-                  f"{r['paint_time_s']:,.0f} | {ratio:.3f} | {q['rmse']:.4f} | {q['ssim']:.3f} | "
-                  f"{100 * q['overpaint_fraction']:.2f} % | {q['mean_positive_excess']:.5f} | {floor:,.0f} | "
-                  f"{r['wall_s']:.1f} | {r['peak_rss_mb']:.0f} |", flush=True)
+            ratio = r["paint_time_s"] / raster["paint_time_s"]
+            strokes = "/".join(f"{la['diameter_mm']:g}" for la in r["layers"])
+            print(f"| {picture.name} | {strategy} | {solver} | {strokes} | {r['paint_time_s']:,.0f} | {ratio:.3f} | "
+                  f"{q['rmse']:.4f} ({q['rmse'] / rq['rmse']:.3f}) | {q['ssim']:.3f} ({q['ssim'] - rq['ssim']:+.3f}) | "
+                  f"{100 * q['overpaint_fraction']:.2f} % ({q['overpaint_fraction'] / max(rq['overpaint_fraction'], 1e-12):.2f}) | "
+                  f"{q['mean_positive_excess']:.5f} | {floor:,.0f} | {r['wall_s']:.1f} | {r['peak_rss_mb']:.0f} |",
+                  flush=True)
+            if strategy == "auto":
+                for c in r["schedule"]["candidates"]:
+                    print(f"|  | front | lsq | {'/'.join(f'{d:g}' for d in c['strokes_mm'])} | "
+                          f"{c['paint_time_s']:,.0f} | {c['paint_time_s'] / raster['paint_time_s']:.3f} | "
+                          f"{c['rmse']:.4f} ({c['rmse'] / rq['rmse']:.3f}) | {c['ssim']:.3f} | "
+                          f"{100 * c['overpaint_fraction']:.2f} % | | | | |", flush=True)
     print(f"# job folders: {out_root}")
 
 
