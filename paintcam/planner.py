@@ -1,7 +1,8 @@
 """Stage 2: target + spray profile + layer schedule -> Plan (tool-paths in mm, dwell in s).
 
 Layers go from the largest stroke to the smallest. Each layer runs up to ``max_passes`` sub-iterations
-(passes): ITI = max(T - canvas, 0) -> region -> rings -> dwell times -> simulated canvas. A pass starts
+(passes): ITI = max(T - canvas, 0) -> region -> paths (rings for the paper's solver, lines for lsq) ->
+dwell times -> simulated canvas. A pass starts
 only while the layer's region still holds at least one stroke disk of area. The raster baseline is one
 layer of serpentine lines at the smallest stroke over everything still to paint, timed by the same solver.
 """
@@ -184,17 +185,15 @@ def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSetti
                 break
             tp = raster_paths(mask, spacing_px, s.step_px)
         else:
-            # the paper removes details smaller than the stroke; lsq's last layer paints them as it can
-            opening = None if lsq and next_stroke is None else stroke.diameter_mm * ppm
-            mask = region_mask(iti, threshold, opening)
+            # the paper removes details smaller than the stroke and follows the region with offset rings.
+            # lsq decides itself how much of a narrow detail a stroke can paint, so its region is not
+            # opened; parallel lines cover such a ragged region evenly, where its rings crowd and gap
+            # (81/27/9, 800 mm: 7-9 % less paint time at the same RMSE and over-paint; docs/method.md)
+            mask = region_mask(iti, threshold, None if lsq else stroke.diameter_mm * ppm)
             if mask.sum() < disk_area_px:
                 break
-            if lsq and next_stroke is None:
-                # the finest layer's region is ragged (no opening): parallel lines cover it evenly, where
-                # offset rings of a ragged region crowd and gap (cameraman: RMSE 0.051 against 0.055)
-                tp = raster_paths(mask, spacing_px, s.step_px)
-            else:
-                tp = pocket_paths(mask, spacing_px, s.step_px, start=position)
+            tp = raster_paths(mask, spacing_px, s.step_px) if lsq else \
+                pocket_paths(mask, spacing_px, s.step_px, start=position)
         if len(tp) == 0:
             break
         record: SolveRecord | LsqRecord
