@@ -72,7 +72,7 @@ def validate_settings(s: PlanSettings) -> None:
     positive("spacing_sigma", s.spacing_sigma)
     positive("over_weight", s.over_weight)
     positive("over_weight_early", s.over_weight_early)
-    positive("headroom", s.headroom)
+    positive("--headroom", s.headroom)
     positive("step_px", s.step_px)
     if s.step_px > 1.0:
         raise InputError(f"step_px must be at most 1 canvas pixel, not {s.step_px:g}")

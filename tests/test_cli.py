@@ -100,6 +100,7 @@ BAD = [
     ("auto-outside-profile", None, ["--strokes-mm", "auto", "--stroke-range-mm", "9,500"], 2,
      "outside spray profile"),
     ("auto-quality-below-1", None, ["--strokes-mm", "auto", "--quality", "0.5"], 2, "--quality must be at least 1"),
+    ("negative-headroom", None, ["--headroom", "-1"], 2, "headroom must be a positive finite number"),
     ("auto-raster", None, ["--strokes-mm", "auto", "--strategy", "raster"], 2, "chooses layered schedules"),
     ("text-strokes", None, ["--strokes-mm", "big,small"], 2, "comma-separated diameters"),
     ("stroke-out-of-range", None, ["--strokes-mm", "500,9"], 2, "outside spray profile"),

@@ -1,0 +1,89 @@
+"""The two dwell solvers on the same paths at the same paint time (issue 3's side-by-side target).
+
+For each picture, the paper's solver plans (a) the raster at 9 mm and (b) the layered 81/27/9 plan. Then, on
+exactly the same path points and the same iteration target, the lsq solver is run with its over-paint weight
+bisected until its paint time matches the paper solver's within 0.5 %:
+
+- raster: the whole picture, one layer of lines;
+- layered: each layer in turn, given the paper plan's canvas before that layer (its ITI) and all that
+  layer's points (both of the paper's passes, solved jointly by lsq).
+
+Prints, per case, paint time, RMSE, SSIM and over-paint fraction of the canvas after that layer, for both.
+
+    python benchmarks/same_paths.py [--pictures samples/cameraman.png ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from paintcam.canvas import mm_to_px, quality
+from paintcam.lsq import LsqSettings, solve_lsq
+from paintcam.planner import PlanSettings, plan, simulate
+from paintcam.spray import load_profile, stroke_kernel
+from paintcam.target import load_gray, make_target
+from paintcam.timing import DepositOperator
+
+ROOT = Path(__file__).resolve().parent.parent
+PROFILE = load_profile("paper-2015")
+VMAX = 1000.0
+
+
+def lsq_at_time(iti, uv, ds, stroke, before, target, time_s: float):
+    """lsq dwells on ``uv`` whose paint time is at most ``time_s`` and within 0.1 % of it (bisection on the
+    over-paint weight; the closest at or below ``time_s`` if 18 steps do not get within 0.1 %)."""
+    kernel = stroke_kernel(stroke, 1.0)
+    lo, hi = 1.0, 1e5  # log-bisection: a heavier over-paint weight lays less paint
+    best = None
+    for _ in range(18):
+        w = float(np.sqrt(lo * hi))
+        dwell, on, _ = solve_lsq(iti, uv, ds, stroke, 1.0, VMAX, LsqSettings(over_weight=w))
+        t = float(dwell.sum())
+        if t <= time_s and (best is None or t > best[0]):
+            best = (t, w, dwell, on, t)  # the closest at or below the paper's time
+        if 0.999 * time_s <= t <= time_s:
+            break
+        lo, hi = (w, hi) if t > time_s else (lo, w)
+    _, w, dwell, on, t = best
+    canvas = np.minimum(before + DepositOperator(uv[on], kernel, iti.shape).apply(dwell[on]), 1.0)
+    return t, w, quality(canvas, target)
+
+
+def row(picture: str, case: str, solver: str, t: float, q, note: str = "") -> None:
+    print(f"| {picture} | {case} | {solver} | {t:,.0f} | {q.rmse:.4f} | {q.ssim:.3f} | "
+          f"{100 * q.overpaint_fraction:.2f} % | {note} |", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--pictures", nargs="*", type=Path,
+                    default=[ROOT / "samples" / "cameraman.png", ROOT / "samples" / "astronaut.png"])
+    args = ap.parse_args()
+    print("| picture | case | solver | paint time (s) | RMSE | SSIM | over-paint | lsq weight |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for pic in args.pictures:
+        t0 = time.perf_counter()
+        target = make_target(load_gray(pic), 800.0, 1.0)
+        T = target.intensity
+        for strategy in ("raster", "layered"):
+            paper = plan(target, PROFILE, PlanSettings(solver="paper", strategy=strategy, vmax_mm_s=VMAX))
+            canvases = simulate(paper)
+            before = np.zeros_like(T)
+            for k, layer in enumerate(paper.layers):
+                case = "raster 9 mm" if strategy == "raster" else f"layer {k + 1} ({layer.stroke.diameter_mm:g} mm)"
+                iti = np.maximum(T - before, 0.0)
+                uv = mm_to_px(layer.paths.xy, 1.0)
+                ds = layer.paths.step_lengths()
+                row(pic.name, case, "paper", layer.paint_time_s, quality(canvases[k], T))
+                t, w, q = lsq_at_time(iti, uv, ds, layer.stroke, before, T, layer.paint_time_s)
+                row(pic.name, case, "lsq", t, q, f"{w:.0f}")
+                before = canvases[k]
+        print(f"# {pic.name}: {time.perf_counter() - t0:.0f} s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
