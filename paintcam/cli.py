@@ -117,7 +117,7 @@ def plan_cmd(image: Path, out_dir: Path, width_mm: float | None, px_per_mm: floa
     Writes to the job folder: report.json (paint time in s, quality, per-layer figures), plan.npz (paths
     in mm, dwell in s per point; see docs/plan-format.md), target.png (16-bit, value/65535 = target
     intensity), preview.png (the simulated canvas), canvas_layerN.png, paths_layerN.png, layers.png
-    and speed_profile.png.
+    and speed_profile.png; with --strokes-mm auto also front.png (paint time against RMSE per schedule).
     """
     from .job import plan_job
 
