@@ -7,8 +7,11 @@ under-paint. The trade-off depends on the picture, so this module plans it rathe
 1. Candidates: for every layer count in ``counts``, diameters in geometric progression from the largest to
    the smallest of the allowed range (3 layers over 9-81 mm is the paper's 81/27/9).
 2. Every candidate is planned in full, on the real grid (no preview grid: at half resolution the paint
-   time came out 27 % low and the ranking changed), on both cores, with the raster at the smallest stroke
-   as the quality reference.
+   time came out 27 % low and the ranking changed), with the raster at the smallest stroke as the quality
+   reference. One plan at a time by default: planning is memory-bound, and on the 2-core development
+   machine two plans at once each ran 2.5 times slower than alone (chelsea, 800 mm: auto in 77 s serial
+   against 85 s with two workers). ``workers=2`` runs two worker processes, for machines with the memory
+   bandwidth to gain from it.
 3. The choice is the fastest candidate whose RMSE is at most ``quality`` times the raster's. If none is,
    the one with the lowest RMSE, with a message saying so.
 
@@ -42,7 +45,7 @@ class AutoSettings:
     range_mm: tuple[float, float] = (9.0, 81.0)   # smallest and largest diameter
     counts: tuple[int, ...] = (3, 4, 5, 6, 7)     # layer counts tried
     quality: float = 1.10
-    workers: int = 2
+    workers: int = 1                              # plans at once (see the module's note on cores)
 
 
 @dataclass(frozen=True)

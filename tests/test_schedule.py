@@ -44,7 +44,7 @@ def choice():
     target = make_target(blob_picture(), 160.0, 1.0)
     settings = PlanSettings(vmax_mm_s=500.0)
     return target, choose_schedule(target, PROFILE, settings, AutoSettings(range_mm=(8.0, 32.0), counts=(2, 3, 4),
-                                                                           quality=1.25))
+                                                                           quality=1.25, workers=2))
 
 
 def test_choice_is_the_fastest_schedule_within_the_rmse_bound(choice):
