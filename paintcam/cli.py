@@ -93,25 +93,26 @@ def cli() -> None:
 @click.option("--vmax-mm-s", type=float, default=1000.0, show_default=True,
               help="Speed limit of the gun along the path, mm/s. Sets the shortest dwell per point.")
 @click.option("--strategy", type=click.Choice(STRATEGIES), default="layered", show_default=True,
-              help="layered: strokes of decreasing size over offset rings. raster: printer-like "
+              help="layered: strokes of decreasing size, largest first. raster: printer-like "
                    "serpentine lines at the smallest stroke (the paper's comparator).")
 @click.option("--solver", type=click.Choice(SOLVERS), default="lsq", show_default=True,
-              help="Dwell-time solver. lsq: asymmetric least squares over every pixel the strokes reach "
-                   "(over-paint weighs more than under-paint). paper: the 2015 paper's critical points "
-                   "with over-paint refinement (slower, coarser; see docs/benchmarks.md).")
+              help="Dwell-time solver. lsq: all layers at once, by least squares over every pixel "
+                   "(over-paint weighs more than under-paint) plus the price of paint time. paper: the "
+                   "2015 paper's critical points on offset rings, layer by layer (slower to paint, "
+                   "coarser; see docs/benchmarks.md).")
 @click.option("--max-passes", type=click.IntRange(1, 10), default=None,
-              help="Sub-iterations per layer, while regions at that stroke size remain "
-                   "[default: 2 with --solver paper, 1 with lsq].")
-@click.option("--headroom", type=float, default=PlanSettings.headroom, show_default=True,
-              help="lsq: how far below the need an earlier (larger) layer aims, as the diameter of the "
-                   "neighbourhood whose least need it aims at, in diameters of the next stroke. Lower: "
-                   "faster, more over-paint; higher: slower, less (docs/benchmarks.md has the trade-off).")
+              help="--solver paper: sub-iterations per layer, while regions at that stroke size remain "
+                   "[default: 2].")
+@click.option("--time-weight", type=float, default=PlanSettings.time_weight, show_default=True,
+              help="--solver lsq: what a second of paint time is worth, in mm^2 of squared intensity "
+                   "error. Higher: faster and coarser; 0: the best picture whatever the time "
+                   "(docs/benchmarks.md has the trade-off).")
 @click.option("--compare-raster", is_flag=True,
               help="Also plan the raster baseline and report the paint-time ratio (doubles the work).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
 def plan_cmd(image: Path, out_dir: Path, width_mm: float | None, px_per_mm: float, spray: str,
              strokes_mm: str, stroke_range_mm: str, quality: float, vmax_mm_s: float, strategy: str,
-             solver: str, max_passes: int, headroom: float, compare_raster: bool, quiet: bool) -> None:
+             solver: str, max_passes: int, time_weight: float, compare_raster: bool, quiet: bool) -> None:
     """Plan IMAGE (PNG, JPEG or TIFF; 8/16-bit; gray, RGB or RGBA on white) into layered tool-paths.
 
     Writes to the job folder: report.json (paint time in s, quality, per-layer figures), plan.npz (paths
@@ -137,7 +138,7 @@ def plan_cmd(image: Path, out_dir: Path, width_mm: float | None, px_per_mm: floa
     else:
         strokes = _parse_strokes(strokes_mm)
     settings = PlanSettings(strokes_mm=strokes, vmax_mm_s=vmax_mm_s, strategy=strategy,
-                            solver=solver, max_passes=max_passes, headroom=headroom)
+                            solver=solver, max_passes=max_passes, time_weight=time_weight)
     with _Bar("planning", quiet) as bar:
         report = plan_job(image, out_dir, settings, spray=spray, width_mm=width_mm, px_per_mm=px_per_mm,
                           compare_raster=compare_raster, progress=bar, auto=auto)
@@ -175,6 +176,67 @@ def _summary(report: dict, out_dir: Path) -> None:
     for msg in report["messages"]:
         console.print(f"note: {msg}")
     console.print(f"job folder: {out_dir}")
+
+
+@cli.command("calibrate")
+@click.argument("manifest", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("-o", "--out", "out_dir", required=True, type=click.Path(path_type=Path),
+              help="Folder to write: new, empty, or one a previous calibration wrote (it is replaced whole).")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary (warnings still show).")
+def calibrate_cmd(manifest: Path, out_dir: Path, quiet: bool) -> None:
+    """Fit a spray profile from scanned bursts and deposition videos listed in MANIFEST (TOML).
+
+    Each [[scan]] gives file (PNG/TIFF), distance_mm (nozzle to paper, mm), duration_s (burst length, s),
+    px_per_mm (scan resolution, pixels per mm), optionally gamma or tone_curve and paper_white (fraction
+    of full scale). Each optional [[video]] gives file (mp4/avi), distance_mm, fps (frames per s),
+    px_per_mm, optionally roi = [x, y, width, height] (px) and radii_mm. Paths are relative to the
+    manifest; docs/calibration.md has the format and the method.
+
+    Writes to the folder: profile.toml (for paintcam plan --spray), report.json (per scan sigma in mm and
+    peak rate in intensity/s; the cone sigma = sigma_at_0_mm + slope * distance_mm; the flow law; per
+    video the saturation level and linear range in s), profiles.png, cone.png and deposition_N.png.
+    """
+    from .calibrate import calibrate_job
+
+    with _Bar("calibrating", quiet) as bar:
+        report = calibrate_job(manifest, out_dir, progress=bar)
+    for msg in report["warnings"]:
+        click.echo(f"paintcam: warning: {msg}", err=True)
+    if not quiet:
+        _calibration_summary(report, out_dir)
+
+
+def _calibration_summary(report: dict, out_dir: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    p = report["profile"]
+    table = Table(title=f"spray profile '{p['name']}'")
+    for col in ("scan", "d (mm)", "bursts", "sigma (mm)", "peak rate (/s)", "ellipticity", "trunc."):
+        table.add_column(col, justify="right")
+    for s in report["scans"]:
+        table.add_row(s["file"], f"{s['distance_mm']:g}", str(len(s["bursts"])),
+                      f"{s['sigma_mm']:.3f} ± {s['sigma_mm_err']:.3f}",
+                      f"{s['peak_rate_per_s']:.4f} ± {s['peak_rate_per_s_err']:.4f}",
+                      f"{s['ellipticity']:.3f}", f"{s['truncation_suggested']:g} σ")
+    console.print(table)
+    c, r = report["cone"], report["rate"]
+    res = f"{c['residual_mm']:.3f} mm" if c["residual_mm"] is not None else "none (two distances)"
+    console.print(f"cone: sigma = {c['sigma_at_0_mm']:.3f} + {c['slope']:.5f} * distance (mm), residual {res}")
+    console.print(f"flow law: {report['flow_law']} (RMS misfit {100 * r['constant_peak_rms']:.1f} % constant peak, "
+                  f"{100 * r['constant_flow_rms']:.1f} % constant flow); {p['peak_rate_per_s']:.4f} /s at "
+                  f"{p['reference_standoff_mm']:g} mm; truncation {p['truncation_sigma']:g} sigma")
+    lo, hi = p["diameter_range_mm"]
+    console.print(f"strokes {lo:.1f}-{hi:.1f} mm across at standoffs {p['standoff_min_mm']:.0f}-"
+                  f"{p['standoff_max_mm']:.0f} mm")
+    for v in report["videos"]:
+        sat = f"{v['saturation']:.3f}" if v["saturation"] is not None else "not reached"
+        dis = (f", rates vs scans {100 * v['disagreement_rms']:.1f} % RMS" if v["disagreement_rms"] is not None
+               else "")
+        console.print(f"video {v['file']} at {v['distance_mm']:g} mm: saturation {sat}, linear for "
+                      f"{v['linear_until_s']:.2f} s{dis}")
+    console.print(f"profile: {out_dir / 'profile.toml'} (paintcam plan --spray {out_dir / 'profile.toml'})")
 
 
 def main(argv: list[str] | None = None) -> int:

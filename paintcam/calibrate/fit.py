@@ -1,0 +1,111 @@
+"""Small robust fitting pieces shared by the scan and video analyses."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.optimize import OptimizeWarning, curve_fit
+
+__all__ = ["GaussFit", "barycentre", "find_spots", "fit_gaussian", "gaussian", "robust_std"]
+
+
+def robust_std(values: np.ndarray) -> float:
+    """1.4826 x the median absolute deviation: the std of the bulk, blind to a few outliers."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(v - np.median(v))))
+
+
+def gaussian(r: np.ndarray, peak: float, sigma: float, background: float) -> np.ndarray:
+    return background + peak * np.exp(-0.5 * (np.asarray(r) / sigma) ** 2)
+
+
+@dataclass(frozen=True)
+class GaussFit:
+    """``background + peak * exp(-r^2 / 2 sigma^2)``, with one-sigma uncertainties from the fit's covariance.
+
+    ``sigma`` is in the unit of ``r``; ``peak`` and ``background`` in the unit of the data; ``rms`` is the
+    root-mean-square residual of the points fitted.
+    """
+
+    peak: float
+    sigma: float
+    background: float
+    peak_err: float
+    sigma_err: float
+    background_err: float
+    rms: float
+
+    def __call__(self, r: np.ndarray) -> np.ndarray:
+        return gaussian(r, self.peak, self.sigma, self.background)
+
+
+def fit_gaussian(r: np.ndarray, y: np.ndarray, err: np.ndarray | None, peak0: float, sigma0: float,
+                 background: float | None = None) -> GaussFit | None:
+    """Least-squares Gaussian through (r, y); ``background`` given = held fixed. None if the fit fails.
+
+    ``err`` weighs the points (relative weights: the covariance is scaled by the residual, so the
+    uncertainties reflect the scatter actually seen).
+    """
+    ok = np.isfinite(y) & np.isfinite(r)
+    if err is not None:
+        ok &= np.isfinite(err) & (err > 0)
+    r, y = np.asarray(r)[ok], np.asarray(y)[ok]
+    sig = None if err is None else np.asarray(err)[ok]
+    n_par = 2 if background is not None else 3
+    if r.size < n_par + 2:
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OptimizeWarning)
+        try:
+            if background is None:
+                p, cov = curve_fit(gaussian, r, y, p0=(peak0, sigma0, 0.0), sigma=sig, maxfev=4000)
+                b = p[2]
+            else:
+                b = background
+                p, cov = curve_fit(lambda x, a, s: gaussian(x, a, s, b), r, y, p0=(peak0, sigma0), sigma=sig,
+                                   maxfev=4000)
+        except (RuntimeError, ValueError):
+            return None
+    if not np.all(np.isfinite(p)) or p[1] == 0:
+        return None
+    errs = np.sqrt(np.clip(np.diag(cov), 0.0, None)) if np.all(np.isfinite(cov)) else np.full(len(p), math.inf)
+    rms = float(np.sqrt(np.mean((y - gaussian(r, p[0], p[1], b)) ** 2)))
+    return GaussFit(float(p[0]), abs(float(p[1])), float(b), float(errs[0]), float(errs[1]),
+                    float(errs[2]) if background is None else 0.0, rms)
+
+
+def find_spots(intensity: np.ndarray, noise: float, window_px: int) -> np.ndarray:
+    """Boolean mask of outlier spots: pixels that stand out from their neighbourhood's median.
+
+    Non-adhesion spots (paint that did not stick) and specks of dirt differ from the median of a
+    ``window_px`` square by more than 6 x ``noise``; the mask is grown by one pixel to take their rims.
+    """
+    k = max(3, window_px | 1)
+    resid = intensity - ndimage.median_filter(intensity, size=k, mode="nearest")
+    spots = np.abs(resid) > 6.0 * max(noise, 1e-4)
+    return ndimage.binary_dilation(spots, iterations=1) if spots.any() else spots
+
+
+def barycentre(intensity: np.ndarray, cy: float, cx: float, radius: float) -> tuple[float, float]:
+    """The intensity-weighted centroid (row, col) within ``radius`` px of itself, iterated from (cy, cx).
+
+    A window centred on the stroke is symmetric about it, so the noise and tails outside do not pull it;
+    nan pixels (masked) count for nothing.
+    """
+    h, w = intensity.shape
+    rows, cols = np.mgrid[0:h, 0:w]
+    for _ in range(5):
+        near = ((rows - cy) ** 2 + (cols - cx) ** 2 <= radius * radius) & np.isfinite(intensity)
+        wgt = np.where(near, np.clip(np.nan_to_num(intensity), 0.0, None), 0.0)
+        total = wgt.sum()
+        if total <= 0:
+            break
+        cy, cx = float((wgt * rows).sum() / total), float((wgt * cols).sum() / total)
+    return cy, cx
