@@ -121,9 +121,13 @@ def make_profile(name: str, cone: ConeFit, flow: FlowLawFit, truncation_sigma: f
     lo = max(lo - margin, 0.0)
     while cone.sigma_mm(lo) <= 0.05 * cone.sigma_mm(hi):  # a cone through sigma <= 0 near the nozzle
         lo = 0.5 * (lo + min(cone.distances_mm))
-    return SprayProfile(name=name, truncation_sigma=truncation_sigma, standoff_min_mm=lo, standoff_max_mm=hi + margin,
-                        sigma_at_0_mm=cone.sigma_at_0_mm, slope=cone.slope, law=flow.law,
-                        peak_rate_per_s=flow.peak_rate_per_s, reference_standoff_mm=flow.reference_standoff_mm)
+    def g6(x: float) -> float:  # as profile_toml writes it, so the report and the file agree exactly
+        return float(f"{x:.6g}")
+
+    return SprayProfile(name=name, truncation_sigma=truncation_sigma, standoff_min_mm=g6(lo),
+                        standoff_max_mm=g6(hi + margin), sigma_at_0_mm=g6(cone.sigma_at_0_mm), slope=g6(cone.slope),
+                        law=flow.law, peak_rate_per_s=g6(flow.peak_rate_per_s),
+                        reference_standoff_mm=g6(flow.reference_standoff_mm))
 
 
 def _q(text: str) -> str:

@@ -216,6 +216,8 @@ def _write(out: Path, manifest, scans, cone, flow, profile, videos, report, star
         report["compute_s"] = time.perf_counter() - started
         write_json(tmp / "report.json", _finite(report))
         os.chmod(tmp, 0o755)
+        for f in tmp.iterdir():
+            os.chmod(f, 0o644)
         _replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
