@@ -84,12 +84,16 @@ def fit_gaussian(r: np.ndarray, y: np.ndarray, err: np.ndarray | None, peak0: fl
 def find_spots(intensity: np.ndarray, noise: float, window_px: int) -> np.ndarray:
     """Boolean mask of outlier spots: pixels that stand out from their neighbourhood's median.
 
-    Non-adhesion spots (paint that did not stick) and specks of dirt differ from the median of a
-    ``window_px`` square by more than 6 x ``noise``; the mask is grown by one pixel to take their rims.
+    Specks of dirt differ from the median of a ``window_px`` square by more than 6 x ``noise``;
+    non-adhesion spots (paint that did not stick, lighter than the paint around) by more than 4 x
+    ``noise`` below it. The mask is grown by one pixel to take their rims.
     """
     k = max(3, window_px | 1)
-    resid = intensity - ndimage.median_filter(intensity, size=k, mode="nearest")
-    spots = np.abs(resid) > 6.0 * max(noise, 1e-4)
+    local = ndimage.median_filter(intensity, size=k, mode="nearest")
+    resid = intensity - local
+    noise = max(noise, 1e-4)
+    # paint that did not stick is lighter than the paint around it: a lower bar where there is paint
+    spots = (resid > 6.0 * noise) | (resid < -np.where(local > 4.0 * noise, 4.0, 6.0) * noise)
     return ndimage.binary_dilation(spots, iterations=1) if spots.any() else spots
 
 

@@ -213,9 +213,11 @@ def _mean_profile(r: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def _edge(radii: np.ndarray, mean: np.ndarray, fit: GaussFit, floor: float) -> float:
     """First radius beyond sigma where the profile (3-point mean, above the background) is below ``floor``."""
-    above = np.convolve(np.nan_to_num(mean - fit.background, nan=0.0), np.ones(3) / 3.0, mode="same")
-    beyond = np.flatnonzero((radii > fit.sigma) & (above < floor))
-    return float(radii[beyond[0]]) if beyond.size else float(radii[-1])
+    ok = np.isfinite(mean)  # a radius whose samples were all masked says nothing: skip it
+    r = radii[ok]
+    above = np.convolve(mean[ok] - fit.background, np.ones(3) / 3.0, mode="same")
+    beyond = np.flatnonzero((r > fit.sigma) & (above < floor))
+    return float(r[beyond[0]]) if beyond.size else float(radii[-1])
 
 
 def _fit_profile(radii: np.ndarray, mean: np.ndarray, err: np.ndarray, sigma0: float, noise_floor: float,
@@ -330,10 +332,11 @@ def analyse_scan(gray: np.ndarray, entry: ScanEntry) -> ScanResult:
                         "sheet; flattened with a quadratic fit to the paper")
     intensity = 1.0 - lin / white
     noise = lin_noise / median_white
-    spots = find_spots(intensity, noise, round(4.0 * ppm))
-    clean = np.where(spots, ndimage.median_filter(intensity, size=max(3, round(4.0 * ppm) | 1)), intensity)
+    window = max(7, round(6.0 * ppm) | 1)  # twice the largest spot (3 mm) that a median sees through
+    spots = find_spots(intensity, noise, window)
+    clean = np.where(spots, ndimage.median_filter(intensity, size=window), intensity)
     smooth = ndimage.gaussian_filter(clean, max(1.0, 0.5 * ppm))
-    smooth_noise = robust_std(smooth - ndimage.median_filter(smooth, size=max(3, round(4.0 * ppm) | 1))) or noise
+    smooth_noise = robust_std(smooth - ndimage.median_filter(smooth, size=window)) or noise
     top = float(smooth.max())
     if top < max(8.0 * smooth_noise, 0.02):
         raise InputError(f"{where}: no burst found: the darkest spot is only {top:.3f} above the paper "
@@ -364,8 +367,8 @@ def analyse_scan(gray: np.ndarray, entry: ScanEntry) -> ScanResult:
         core = region & (smooth > 0.5 * peak_here)
         clipped = np.count_nonzero(core & ((gray <= 2.0 / 255.0) | (intensity >= 0.97)))
         if clipped > max(3, 0.002 * area):
-            raise InputError(f"{where}: {at} is saturated ({clipped} px black or at intensity >= 0.97): the "
-                             "deposit is no longer linear in time; spray a shorter duration_s")
+            raise InputError(f"{where}: {at} is saturated (the deposit is no longer linear in time: {clipped} px "
+                             "black or at intensity >= 0.97); spray a shorter duration_s")
         others = ndimage.binary_dilation(all_bursts & ~region, iterations=max(1, round(sigma0)))
         fit = _fit_burst(intensity, region, others, spots, sigma0, noise, ppm)
         if fit is None:

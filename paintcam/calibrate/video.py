@@ -167,7 +167,7 @@ def analyse_video(frames: np.ndarray, entry: VideoEntry) -> VideoResult:
     row, col = np.unravel_index(int(np.argmax(last)), last.shape)
     half_area = np.count_nonzero(last > 0.5 * top)
     cy, cx = barycentre(last, float(row), float(col), 1.5 * math.sqrt(half_area / math.pi) + 2.0)
-    usable = ~find_spots(inten[-1], noise, round(4.0 * ppm))
+    usable = ~find_spots(inten[-1], noise, max(7, round(6.0 * ppm) | 1))
     rings, radii = _rings(last.shape, cy, cx, entry.radii_mm, ppm, usable)
     if not rings:
         raise InputError(f"{where}: none of radii_mm {list(entry.radii_mm)} fits in the frame around the "
