@@ -7,6 +7,6 @@ synthetic campaigns from a known gun.
 
 from __future__ import annotations
 
-from .job import calibrate_job
+from .job import Calibration, calibrate, calibrate_job
 
-__all__ = ["calibrate_job"]
+__all__ = ["Calibration", "calibrate", "calibrate_job"]

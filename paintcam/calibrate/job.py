@@ -12,6 +12,7 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,13 +21,13 @@ import numpy as np
 from ..errors import InputError
 from ..jobio import atomic_write_bytes, write_figure, write_json
 from ..spray import SprayProfile, load_profile
-from .cone import fit_cone, fit_flow_law, make_profile, profile_toml
+from .cone import ConeFit, FlowLawFit, fit_cone, fit_flow_law, make_profile, profile_toml
 from .fit import fit_gaussian
-from .manifest import load_manifest
+from .manifest import Manifest, load_manifest
 from .scan import ScanResult, analyse_scan, load_scan
 from .video import VideoResult, analyse_video, read_video
 
-__all__ = ["calibrate_job"]
+__all__ = ["Calibration", "calibrate", "calibrate_job"]
 
 Progress = Callable[[str, float], None]
 OUTPUTS = ("profile.toml", "report.json", "profiles.png", "cone.png")
@@ -81,16 +82,22 @@ def _compare(video: VideoResult, expected: np.ndarray | None, profile: SprayProf
     return out
 
 
-def calibrate_job(manifest_path: str | Path, out_dir: str | Path, progress: Progress | None = None) -> dict[str, Any]:
-    """Fit a spray profile from the campaign in ``manifest_path``; write it with its report into ``out_dir``.
+@dataclass(frozen=True)
+class Calibration:
+    """What a campaign gives: per scan and video results, the cone, the flow law, the profile, the warnings."""
 
-    Returns the report (also written as ``report.json``); ``report["warnings"]`` lists what looked wrong.
-    """
-    started = time.perf_counter()
-    out = Path(out_dir)
-    manifest = load_manifest(manifest_path)
+    manifest: Manifest
+    scans: tuple[ScanResult, ...]
+    cone: ConeFit
+    flow: FlowLawFit
+    profile: SprayProfile
+    videos: tuple[tuple[VideoResult, np.ndarray | None], ...]   # with the scans' rates at its radii
+    warnings: tuple[str, ...]
+
+
+def calibrate(manifest: Manifest, progress: Progress | None = None) -> Calibration:
+    """Analyse every scan and video of ``manifest`` and fit the profile; writes nothing."""
     where = f"manifest '{manifest.path}'"
-    _check_output_dir(out)
     warnings: list[str] = []
     steps = len(manifest.scans) + len(manifest.videos) + 2
 
@@ -136,20 +143,36 @@ def calibrate_job(manifest_path: str | Path, out_dir: str | Path, progress: Prog
         if expected is None:
             warnings.append(f"video '{ventry.file}': {ventry.distance_mm:g} mm is outside the calibrated range "
                             f"{profile.standoff_min_mm:g}-{profile.standoff_max_mm:g} mm: not compared with the scans")
+        else:
+            rms = float(np.sqrt(np.mean((v.rate_per_s - expected) ** 2))) / float(expected.max())
+            if rms > 0.15:
+                warnings.append(f"video '{ventry.file}': its rates disagree with the scans' Gaussian by "
+                                f"{100 * rms:.0f} % of the peak (RMS)")
         videos.append((v, expected))
+    return Calibration(manifest, tuple(scans), cone, flow, profile, tuple(videos), tuple(warnings))
 
-    tick("writing", steps - 2)
-    report = _report(manifest, scans, cone, flow, profile, videos, warnings)
-    for (v, expected), entry in zip(videos, report["videos"]):
-        if entry["disagreement_rms"] is not None and entry["disagreement_rms"] > 0.15:
-            warnings.append(f"video '{v.entry.file}': its rates disagree with the scans' Gaussian by "
-                            f"{100 * entry['disagreement_rms']:.0f} % of the peak (RMS)")
-    _write(out, manifest, scans, cone, flow, profile, videos, report, started)
-    tick("done", steps)
+
+def calibrate_job(manifest_path: str | Path, out_dir: str | Path, progress: Progress | None = None) -> dict[str, Any]:
+    """Fit a spray profile from the campaign in ``manifest_path``; write it with its report into ``out_dir``.
+
+    Returns the report (also written as ``report.json``); ``report["warnings"]`` lists what looked wrong.
+    """
+    started = time.perf_counter()
+    out = Path(out_dir)
+    manifest = load_manifest(manifest_path)
+    _check_output_dir(out)
+    cal = calibrate(manifest, progress)
+    if progress:
+        progress("writing", 0.9)
+    report = _report(cal)
+    _write(out, cal, report, started)
+    if progress:
+        progress("done", 1.0)
     return report
 
 
-def _report(manifest, scans, cone, flow, profile: SprayProfile, videos, warnings) -> dict[str, Any]:
+def _report(cal: Calibration) -> dict[str, Any]:
+    manifest, scans, cone, flow, profile, videos = cal.manifest, cal.scans, cal.cone, cal.flow, cal.profile, cal.videos
     lo, hi = profile.diameter_range_mm
     strokes = []
     for diameter in np.linspace(lo, hi, 5):
@@ -175,7 +198,7 @@ def _report(manifest, scans, cone, flow, profile: SprayProfile, videos, warnings
         "truncation_sigma": profile.truncation_sigma,
         "strokes": strokes,
         "videos": video_entries,
-        "warnings": warnings,
+        "warnings": list(cal.warnings),
     }
 
 
@@ -196,18 +219,19 @@ def _notes(manifest, scans, videos, cone, flow) -> tuple[str, str, list[str]]:
     return description, source, notes
 
 
-def _write(out: Path, manifest, scans, cone, flow, profile, videos, report, started: float) -> None:
+def _write(out: Path, cal: Calibration, report: dict[str, Any], started: float) -> None:
     from . import plots
 
+    scans, videos, profile = list(cal.scans), cal.videos, cal.profile
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
-        description, source, notes = _notes(manifest, scans, videos, cone, flow)
+        description, source, notes = _notes(cal.manifest, scans, videos, cal.cone, cal.flow)
         atomic_write_bytes(tmp / "profile.toml", profile_toml(profile, description, source, notes).encode("utf-8"))
         load_profile(tmp / "profile.toml")  # what plan --spray will read
         files = ["profile.toml", "report.json"]
         write_figure(tmp / "profiles.png", plots.profiles_figure(scans))
-        write_figure(tmp / "cone.png", plots.cone_figure(scans, cone, flow, profile))
+        write_figure(tmp / "cone.png", plots.cone_figure(scans, cal.cone, cal.flow, profile))
         files += ["profiles.png", "cone.png"]
         for k, (v, expected) in enumerate(videos, start=1):
             write_figure(tmp / f"deposition_{k}.png", plots.deposition_figure(v, expected))

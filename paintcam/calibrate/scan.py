@@ -211,18 +211,18 @@ def _mean_profile(r: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return radii, mean, err * max(float(np.median(spread)) if spread else 0.0, 1e-6)
 
 
-def _edge(radii: np.ndarray, mean: np.ndarray, fit: GaussFit, floor: float) -> float:
-    """First radius beyond sigma where the profile (3-point mean, above the background) is below ``floor``."""
+def _edge(radii: np.ndarray, mean: np.ndarray, fit: GaussFit, floor: float, base: float) -> float:
+    """First radius beyond sigma where the profile (3-point mean, above ``base``) is below ``floor``."""
     ok = np.isfinite(mean)  # a radius whose samples were all masked says nothing: skip it
     r = radii[ok]
-    above = np.convolve(mean[ok] - fit.background, np.ones(3) / 3.0, mode="same")
+    above = np.convolve(mean[ok] - base, np.ones(3) / 3.0, mode="same")
     beyond = np.flatnonzero((r > fit.sigma) & (above < floor))
     return float(r[beyond[0]]) if beyond.size else float(radii[-1])
 
 
 def _fit_profile(radii: np.ndarray, mean: np.ndarray, err: np.ndarray, sigma0: float, noise_floor: float,
                  blur: float) -> tuple[GaussFit, float] | None:
-    centre = mean[radii <= max(0.5 * sigma0, radii[2])]
+    centre = mean[radii <= sigma0]  # a spot may hide the very centre: the fit extrapolates over it
     if not np.isfinite(centre).any():
         return None
     fit = fit_gaussian(radii, mean, err, float(np.nanmax(centre)), sigma0)
@@ -231,8 +231,12 @@ def _fit_profile(radii: np.ndarray, mean: np.ndarray, err: np.ndarray, sigma0: f
     edge = float(radii[-1])
     for _ in range(3):
         far = radii >= max(3.5 * fit.sigma, 1.5 * fit.sigma + 2.0)
-        scatter = 3.0 * np.nanstd(mean[far]) if np.count_nonzero(np.isfinite(mean[far])) >= 5 else noise_floor
-        edge = _edge(radii, mean, fit, max(scatter, noise_floor, 0.01 * fit.peak))
+        # the paper's level far out, measured, not the fit's background (which a hard edge can bend)
+        if np.count_nonzero(np.isfinite(mean[far])) >= 5:
+            scatter, base = 3.0 * float(np.nanstd(mean[far])), float(np.nanmedian(mean[far]))
+        else:
+            scatter, base = noise_floor, fit.background
+        edge = _edge(radii, mean, fit, max(scatter, noise_floor, 0.01 * fit.peak), base)
         # a hard edge is smeared over ``blur`` (pixel, sampling): fit inside it, not across it
         use = (radii <= max(edge - blur, 1.5 * fit.sigma)) | (radii >= max(edge + fit.sigma, 3.5 * fit.sigma))
         again = fit_gaussian(radii[use], mean[use], err[use], fit.peak, fit.sigma)
