@@ -41,7 +41,7 @@ def lsq_at_time(iti, uv, ds, stroke, before, target, time_s: float):
     best = None
     for _ in range(18):
         w = float(np.sqrt(lo * hi))
-        dwell, on, _ = solve_lsq(iti, uv, ds, stroke, 1.0, VMAX, LsqSettings(over_weight=w))
+        (dwell,), (on,), _ = solve_lsq(iti, [uv], [ds], [stroke], 1.0, VMAX, LsqSettings(over_weight=w, time_weight=0.0))
         t = float(dwell.sum())
         if t <= time_s and (best is None or t > best[0]):
             best = (t, w, dwell, on, t)  # the closest at or below the paper's time

@@ -1,191 +1,294 @@
-"""Full-pixel dwell optimiser (``--solver lsq``): asymmetric least squares over every pixel a layer reaches.
+"""Full-pixel dwell optimiser (``--solver lsq``): every layer's dwells in one least-squares problem.
 
-For one pass with path points ``P_i`` and the iteration target ``ITI``, find dwells ``t`` minimising
+Given the target ``T`` and, for every layer ``k``, its path points ``P_ki`` and its stroke ``S_k``, find the
+dwells ``t`` minimising
 
-    f(t) = 1/2 * sum_Q w(r_Q) * r_Q^2,    r = A t - ITI,    w(r) = 1 (r < 0, under-paint), over_weight (r > 0)
+    f(t) = 1/2 * sum_Q w(r_Q) * r_Q^2 * a  +  time_weight * sum_ki t_ki,    r = sum_k A_k t_k - T,
 
-over every pixel ``Q`` the stroke reaches from the path (the region dilated by the stroke). Over-paint is
-permanent, so it weighs ``over_weight`` times more than under-paint, which later, finer layers can fill.
+over every pixel ``Q`` of the canvas (``a``: the pixel's area in mm^2), with ``w(r) = 1`` where
+``r < 0`` (under-paint) and ``over_weight`` where ``r > 0`` (over-paint, which cannot be undone). The
+second term is the paint time: ``time_weight`` (mm^2 of squared intensity error per second) is the price of
+a second, so the optimiser lays ink with the large strokes, which are fast, wherever that does not cost
+image quality, and keeps the small ones for the detail. All layers are solved together, so a large stroke
+leaves room where a small one must paint, rather than a later layer having to live with what an earlier
+one did.
 
-Bounds and the switching rule: while spraying, ``t_i >= ds_i / vmax`` (the speed limit). First the problem
-is solved with ``t >= 0``; every point whose best dwell is below ``switch_off`` times its floor is switched
-off (``t = 0``: the gun passes it with the spray off), and the rest is solved again with the floor.
+Bounds and the switching rule: while spraying, ``t_ki >= ds_ki / vmax`` (the speed limit). First the
+problem is solved with ``t >= 0``; every point whose best dwell is below ``switch_off`` times its floor is
+switched off (``t = 0``: the gun passes it with the spray off), and the rest is solved again with the
+floor, warm-started.
 
-Solver: projected gradient on Jacobi-scaled variables with Barzilai-Borwein steps and an exact line search
-(``f`` is a convex piecewise quadratic along any line; a few safeguarded Newton steps find its minimum).
-``A t`` splats the dwells and convolves them with the stroke (:class:`paintcam.timing.DepositOperator`);
-``A^T`` is the adjoint. Stopping rule: ``max_iterations``, or five iterations in a row that lower ``f`` by
-less than ``rtol`` of itself.
+Solver: projected L-BFGS on Jacobi-scaled variables, with an exact line search (``f`` is convex, a
+piecewise quadratic plus a linear term, along any line; a few safeguarded Newton steps find its minimum).
+Stopping rule: ``max_iterations`` for the free solve and half as many for the floored one, or an iteration
+that lowers ``f`` by less than ``ftol`` of itself.
 
-Multi-resolution: for a stroke wider than ``coarse_sigma_px`` pixels per sigma, the problem is first solved
-on a grid ``k`` times coarser (about ``coarse_sigma_px`` pixels per sigma), then refined on the full grid
-for ``refine_iterations``, warm-started.
+Matrix-free: ``A_k t`` splats the dwells and convolves them with the stroke
+(:class:`paintcam.timing.DepositOperator`); ``A_k^T`` is the adjoint. Multi-resolution: a stroke wider than
+``2 * coarse_sigma_px`` pixels per sigma is splatted and convolved on a grid ``m`` times coarser (about
+``coarse_sigma_px`` pixels per sigma) and interpolated bilinearly to the canvas; its adjoint is exact too.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
+from scipy.sparse import csr_matrix
 
 from .spray import Stroke, stroke_kernel
-from .timing import DepositOperator, projected_bb
+from .timing import DepositOperator
 
-__all__ = ["LsqRecord", "LsqSettings", "solve_lsq"]
+__all__ = ["LayerOperator", "LsqRecord", "LsqSettings", "solve_lsq"]
 
 
 @dataclass(frozen=True)
 class LsqSettings:
-    over_weight: float = 30.0        # weight of over-paint relative to under-paint
+    over_weight: float = 80.0        # weight of over-paint relative to under-paint
+    time_weight: float = 0.1         # price of a second of paint time (mm^2 of squared intensity error)
     switch_off: float = 0.5          # a point whose best dwell is below this fraction of its floor goes off
-    max_iterations: int = 120        # free solve (the floored re-solve gets half)
-    refine_iterations: int = 40      # on the full grid after a coarse solve
-    rtol: float = 1e-4
-    margin: float = 0.0              # over-paint is penalised from ITI - margin up (a safety band)
-    coarse_sigma_px: float = 3.0     # strokes wider than 2x this (in px per sigma) start on a coarser grid
+    max_iterations: int = 150        # free solve (the floored re-solve gets half)
+    ftol: float = 1e-9               # stop when an iteration lowers f by less than this fraction
+    memory: int = 6                  # L-BFGS correction pairs
+    coarse_sigma_px: float = 3.0     # strokes wider than 2x this (in px per sigma) use a coarser grid
 
 
 @dataclass
 class LsqRecord:
-    """What the optimiser did: misfit after each solve, iterations, points switched off, coarse factor."""
+    """What the optimiser did: objective after each solve, iterations, points switched off, coarse factors."""
 
-    misfit: list[float] = field(default_factory=list)
+    objective: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     switched_off: int = 0
-    coarse_factor: int = 1
+    coarse_factors: tuple[int, ...] = ()
 
 
-class _Problem:
-    """The layer's least-squares problem on one grid, on the pixels the path reaches (vectors of them)."""
+def _interpolation(n_fine: int, n_coarse: int, m: int) -> csr_matrix:
+    """(n_fine x n_coarse) linear interpolation: fine pixel centre ``i`` sits at coarse ``(i + 0.5)/m - 0.5``."""
+    c = np.clip((np.arange(n_fine) + 0.5) / m - 0.5, 0.0, n_coarse - 1.0)
+    lo = np.minimum(np.floor(c).astype(np.int64), max(n_coarse - 2, 0))
+    frac = c - lo
+    hi = np.minimum(lo + 1, n_coarse - 1)
+    rows = np.repeat(np.arange(n_fine), 2)
+    cols = np.stack([lo, hi], axis=1).ravel()
+    vals = np.stack([1.0 - frac, frac], axis=1).ravel()
+    return csr_matrix((vals.astype(np.float32), (rows, cols)), shape=(n_fine, n_coarse))
 
-    def __init__(self, iti: np.ndarray, uv: np.ndarray, kernel: np.ndarray, over_weight: float,
-                 margin: float = 0.0):
-        self.op = DepositOperator(uv, kernel, iti.shape)
-        self.over_weight = float(over_weight)
-        self.margin = float(margin)
-        inside = self.op.reach()
-        self.idx = np.flatnonzero(inside)
-        self.iti = iti.ravel()[self.idx].astype(np.float32)
-        self._grid = np.zeros(iti.size, dtype=np.float32)
-        self.scale = self.op.column_scale(inside)
-        self._one, self._ow = np.float32(1.0), np.float32(self.over_weight)
-        self._cached: tuple[np.ndarray, np.ndarray] | None = None
 
-    def _weight(self, r: np.ndarray) -> np.ndarray:
-        return np.where(r < 0, self._one, self._ow)
+class LayerOperator:
+    """``A``: dwells of one layer's points -> deposit on the canvas grid ``shape``; ``adjoint`` is ``A^T``.
 
-    def _slope(self, r: np.ndarray) -> np.ndarray:
-        """d(misfit)/d(residual) per pixel: under-paint r < 0, over-paint beyond -margin weighted."""
-        if self.margin == 0.0:
-            return r * self._weight(r)
-        return np.minimum(r, 0.0) + self.over_weight * np.maximum(r + self.margin, 0.0)
+    With ``coarse > 1`` the splat and the convolution run on a grid that many times coarser, and the
+    deposit is interpolated bilinearly onto the canvas.
+    """
 
-    def _curvature(self, r: np.ndarray) -> np.ndarray:
-        if self.margin == 0.0:
-            return self._weight(r)
-        return (r < 0) + self.over_weight * (r > -self.margin)
+    def __init__(self, uv: np.ndarray, stroke: Stroke, px_per_mm: float, shape: tuple[int, int], coarse: int = 1):
+        self.shape, self.coarse, self.n_points = shape, coarse, len(uv)
+        h, w = shape
+        if coarse == 1:
+            self._op = DepositOperator(uv, stroke_kernel(stroke, px_per_mm), shape)
+            return
+        small = (math.ceil(h / coarse), math.ceil(w / coarse))
+        self._op = DepositOperator((uv + 0.5) / coarse - 0.5, stroke_kernel(stroke, px_per_mm / coarse), small)
+        self._uy = _interpolation(h, small[0], coarse)
+        self._uy_t = self._uy.T.tocsr()
+        self._ux = _interpolation(w, small[1], coarse)
+        self._ux_t = self._ux.T.tocsr()
+
+    def apply(self, dwell: np.ndarray) -> np.ndarray:
+        grid = self._op.apply(dwell)
+        if self.coarse == 1:
+            return grid
+        return np.asarray((self._ux @ (self._uy @ grid).T).T, dtype=np.float32)
+
+    def adjoint(self, grid: np.ndarray) -> np.ndarray:
+        if self.coarse > 1:
+            grid = np.asarray((self._ux_t @ (self._uy_t @ grid).T).T, dtype=np.float32)
+        return self._op.adjoint(grid)
+
+    def column_scale(self) -> np.ndarray:
+        """Jacobi scaling ``1 / sqrt(diag(A^T A))`` (approximate: see ``DepositOperator.column_scale``)."""
+        shape = self._op.shape
+        return self._op.column_scale(np.full(shape, float(self.coarse) ** 2, dtype=np.float32))
+
+
+def coarse_factor(stroke: Stroke, px_per_mm: float, s: LsqSettings) -> int:
+    sigma_px = stroke.sigma_mm * px_per_mm
+    return max(1, math.floor(sigma_px / s.coarse_sigma_px)) if sigma_px >= 2 * s.coarse_sigma_px else 1
+
+
+class _Joint:
+    """The objective over all layers' scaled dwells ``x = t / scale``, concatenated, on the canvas grid."""
+
+    def __init__(self, target: np.ndarray, ops: Sequence[LayerOperator], px_per_mm: float, s: LsqSettings):
+        self.target = target.astype(np.float32)
+        self.ops = ops
+        self.area = np.float32(1.0 / (px_per_mm * px_per_mm))
+        self.over = np.float32(s.over_weight)
+        self.scale = np.concatenate([op.column_scale() for op in ops]) if ops else np.zeros(0)
+        self.cuts = np.cumsum([0] + [op.n_points for op in ops])
+        self.linear = s.time_weight * self.scale
+
+    def parts(self, v: np.ndarray) -> list[np.ndarray]:
+        return [v[a:b] for a, b in zip(self.cuts[:-1], self.cuts[1:])]
 
     def forward(self, x: np.ndarray) -> np.ndarray:
-        """The deposit of scaled dwells ``x`` on the objective's pixels."""
-        return self.op.apply(x * self.scale).ravel()[self.idx]
+        """Deposit of scaled dwells ``x`` (a grid)."""
+        grid = np.zeros(self.target.shape, dtype=np.float32)
+        for op, xk, sk in zip(self.ops, self.parts(x), self.parts(self.scale)):
+            grid += op.apply(xk * sk)
+        return grid
+
+    def slope(self, r: np.ndarray) -> np.ndarray:
+        """d(misfit)/d(residual) per pixel."""
+        return r * np.where(r > 0, self.over, np.float32(1.0)) * self.area
+
+    def curvature(self, r: np.ndarray) -> np.ndarray:
+        return np.where(r > 0, self.over, np.float32(1.0)) * self.area
 
     def gradient(self, r: np.ndarray) -> np.ndarray:
-        slope = self._slope(r)
-        self._cached = (r, slope)  # misfit(r) right after gradient(r) reuses the slope
-        self._grid[self.idx] = slope
-        return self.op.adjoint(self._grid.reshape(self.op.shape)) * self.scale
+        slope = self.slope(r)
+        return np.concatenate([op.adjoint(slope) for op in self.ops]) * self.scale + self.linear
 
-    def misfit(self, r: np.ndarray) -> float:
-        if self.margin == 0.0:
-            cached_r, slope = self._cached if self._cached is not None else (None, None)
-            if cached_r is not r:
-                slope = self._slope(r)
-            return 0.5 * float(np.add.reduce(slope * r, dtype=np.float64))
-        under = np.minimum(r, 0.0)
-        over = np.maximum(r + self.margin, 0.0)
-        return 0.5 * (float(under @ under) + self.over_weight * float(over @ over))
+    def value(self, r: np.ndarray, x: np.ndarray) -> float:
+        misfit = np.where(r > 0, self.over, np.float32(1.0)) * r * r
+        return 0.5 * float(np.add.reduce(misfit.ravel(), dtype=np.float64)) * float(self.area) + float(self.linear @ x)
 
-    def line_minimum(self, r: np.ndarray, q: np.ndarray) -> float:
-        """argmin over [0, 1] of f(r + lam q), f convex piecewise quadratic: safeguarded Newton."""
-        lam = 0.0
+    def line_minimum(self, r: np.ndarray, q: np.ndarray, d: np.ndarray) -> float:
+        """argmin over [0, 1] of f(x + lam d), where ``q = A d``: safeguarded Newton on the piecewise quadratic."""
+        lam, z = 0.0, r
         qq = q * q
-        z = r
-        for _ in range(6):
-            if self.margin == 0.0:
-                w = self._weight(z)
-                d1 = float((z * w) @ q)
-                d2 = float(w @ qq)
-            else:
-                d1 = float(self._slope(z) @ q)
-                d2 = float(self._curvature(z) @ qq)
+        slope_lin = float(self.linear @ d)
+        for _ in range(8):
+            d1 = float(np.add.reduce((self.slope(z) * q).ravel(), dtype=np.float64)) + slope_lin
+            d2 = float(np.add.reduce((self.curvature(z) * qq).ravel(), dtype=np.float64))
             if d2 <= 0:
                 break
             new = min(1.0, max(0.0, lam - d1 / d2))
-            if abs(new - lam) < 1e-6:
+            if abs(new - lam) < 1e-7:
                 lam = new
                 break
             lam = new
             z = r + np.float32(lam) * q
         return lam
 
-    def solve(self, x: np.ndarray, lower: np.ndarray, upper: np.ndarray, iterations: int, rtol: float
-              ) -> tuple[np.ndarray, float, int]:
-        return projected_bb(x, lower, upper, self.forward, self.gradient, self.misfit, self.line_minimum,
-                            self.iti, iterations, rtol)
+
+def _two_loop(g: np.ndarray, pairs: list[tuple[np.ndarray, np.ndarray, float]], free: np.ndarray) -> np.ndarray:
+    """L-BFGS direction ``-H g`` from the gradient on the free variables; fixed ones get 0."""
+    q = np.where(free, g, 0.0)
+    alphas = []
+    for s_vec, y_vec, rho in reversed(pairs):
+        a = rho * float(s_vec @ q)
+        alphas.append(a)
+        q -= a * y_vec
+    s_vec, y_vec, _ = pairs[-1]
+    q *= float(s_vec @ y_vec) / max(float(y_vec @ y_vec), 1e-300)
+    for (s_vec, y_vec, rho), a in zip(pairs, reversed(alphas)):
+        q += (a - rho * float(y_vec @ q)) * s_vec
+    q[~free] = 0.0
+    return -q
 
 
-def _coarse_factor(stroke: Stroke, px_per_mm: float, s: LsqSettings) -> int:
-    sigma_px = stroke.sigma_mm * px_per_mm
-    return max(1, math.floor(sigma_px / s.coarse_sigma_px)) if sigma_px >= 2 * s.coarse_sigma_px else 1
+def _minimise(problem: _Joint, x: np.ndarray, lower: np.ndarray, upper: np.ndarray, iterations: int,
+              s: LsqSettings, record: LsqRecord, tick: Callable[[], None]) -> np.ndarray:
+    """Projected L-BFGS with an exact line search: min f(x) subject to lower <= x <= upper.
 
-
-def _two_stage(problem: _Problem, t0: np.ndarray, floor: np.ndarray, s: LsqSettings, record: LsqRecord,
-               iterations: int) -> tuple[np.ndarray, np.ndarray]:
-    """Solve free (t >= 0), switch off the points far below their floor, solve again with the floor."""
-    scale = problem.scale
-    zero = np.zeros_like(floor)
-    inf = np.full_like(floor, np.inf)
-    x, f, it = problem.solve(t0 / scale, zero, inf, iterations, s.rtol)
-    record.misfit.append(f)
-    record.iterations.append(it)
-    t = x * scale
-    on = (t >= s.switch_off * floor) & (t > 0.0)  # a point with no length and no dwell is off too
-    lower = np.where(on, floor, 0.0) / scale
-    upper = np.where(on, np.inf, 0.0)
-    # warm-started from the free solution: it only has to settle the points pinned to their floor
-    x, f, it = problem.solve(np.maximum(x, lower), lower, upper, max(1, iterations // 2), s.rtol)
-    record.misfit.append(f)
-    record.iterations.append(it)
-    return np.where(on, np.maximum(x * scale, floor), 0.0), on  # exact floor despite rounding
-
-
-def solve_lsq(iti: np.ndarray, uv: np.ndarray, ds: np.ndarray, stroke: Stroke, px_per_mm: float,
-              vmax_px_s: float, settings: LsqSettings = LsqSettings()
-              ) -> tuple[np.ndarray, np.ndarray, LsqRecord]:
-    """Dwell (s) per point (0 where switched off), the on/off mask, and the record.
-
-    ``iti``: (h, w) target of this pass, canvas frame; ``uv``: (n, 2) points in pixels; ``ds``: arc length
-    (px) per point; ``vmax_px_s``: speed limit in px/s. Every point that is on has ``t >= ds / vmax``.
+    Each iteration takes the L-BFGS direction over the variables not held at a bound by the gradient,
+    projects the full step onto the box, and moves along that segment to the exact minimum of ``f`` (which
+    never lets ``f`` grow). Stops after ``iterations``, or when an iteration lowers ``f`` by less than
+    ``ftol`` of it.
     """
+    x = np.clip(x, lower, upper)
+    r = problem.forward(x) - problem.target
+    g = problem.gradient(r)
+    f = problem.value(r, x)
+    pairs: list[tuple[np.ndarray, np.ndarray, float]] = []
+    it = 0
+    for it in range(1, iterations + 1):
+        free = ~(((x <= lower) & (g > 0)) | ((x >= upper) & (g < 0)))
+        if pairs:
+            d = _two_loop(g, pairs, free)
+        else:
+            d = -g / max(float(np.abs(g).max(initial=0.0)), 1e-30)
+        d = np.clip(x + d, lower, upper) - x
+        if float(g @ d) >= 0.0:  # not a descent direction: restart from the scaled gradient
+            pairs.clear()
+            d = np.clip(x - g / max(float(np.abs(g).max(initial=0.0)), 1e-30), lower, upper) - x
+            if float(g @ d) >= 0.0:
+                break
+        q = problem.forward(d)
+        lam = problem.line_minimum(r, q, d)
+        tick()
+        if lam <= 0.0:
+            if not pairs:
+                break
+            pairs.clear()
+            continue
+        x_new = np.clip(x + lam * d, lower, upper)
+        r = r + np.float32(lam) * q
+        g_new = problem.gradient(r)
+        f_new = problem.value(r, x_new)
+        s_vec, y_vec = x_new - x, g_new - g
+        sy = float(s_vec @ y_vec)
+        if sy > 1e-12 * float(np.sqrt((s_vec @ s_vec) * (y_vec @ y_vec))):
+            pairs.append((s_vec, y_vec, 1.0 / sy))
+            if len(pairs) > s.memory:
+                pairs.pop(0)
+        x, g = x_new, g_new
+        small = f - f_new <= s.ftol * abs(f)
+        f = f_new
+        if small:
+            break
+    record.objective.append(f)
+    record.iterations.append(it)
+    return x
+
+
+def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.ndarray], strokes: Sequence[Stroke],
+              px_per_mm: float, vmax_px_s: float, settings: LsqSettings = LsqSettings(),
+              progress: Callable[[float], None] | None = None
+              ) -> tuple[list[np.ndarray], list[np.ndarray], LsqRecord]:
+    """Dwell (s) per point of every layer (0 where switched off), the on/off masks, and the record.
+
+    ``target``: (h, w) intensity still to lay, canvas frame; per layer ``uvs[k]``: (n, 2) points in pixels,
+    ``ds[k]``: arc length (px) per point, ``strokes[k]``: its stroke; ``vmax_px_s``: speed limit in px/s.
+    Every point that is on has ``t >= ds / vmax``.
+    """
+    s = settings
     record = LsqRecord()
-    floor = ds / vmax_px_s
-    if len(uv) == 0:
-        return np.zeros(0), np.zeros(0, bool), record
-    k = _coarse_factor(stroke, px_per_mm, settings)
-    record.coarse_factor = k
-    t0 = floor.copy()
-    if k > 1:
-        h, w = iti.shape
-        small = cv2.resize(iti.astype(np.float32), (max(1, w // k), max(1, h // k)), interpolation=cv2.INTER_AREA)
-        coarse = _Problem(small, (uv + 0.5) / k - 0.5, stroke_kernel(stroke, px_per_mm / k), settings.over_weight,
-                          settings.margin)
-        t0, _ = _two_stage(coarse, t0, floor, settings, record, settings.max_iterations)
-        iterations = settings.refine_iterations
-    else:
-        iterations = settings.max_iterations
-    fine = _Problem(iti, uv, stroke_kernel(stroke, px_per_mm), settings.over_weight, settings.margin)
-    dwell, on = _two_stage(fine, np.maximum(t0, 0.0), floor, settings, record, iterations)
+    floor = np.concatenate([np.asarray(d, dtype=np.float64) for d in ds]) / vmax_px_s if ds else np.zeros(0)
+    if len(floor) == 0:
+        return [np.zeros(0) for _ in uvs], [np.zeros(0, bool) for _ in uvs], record
+    factors = tuple(coarse_factor(st, px_per_mm, s) for st in strokes)
+    record.coarse_factors = factors
+    total = s.max_iterations + max(1, s.max_iterations // 2)
+    done = [0]
+
+    def tick() -> None:
+        done[0] += 1
+        if progress:
+            progress(min(done[0] / total, 1.0))
+
+    # free solve, wide strokes on their coarse grids
+    problem = _Joint(target, [LayerOperator(uv, st, px_per_mm, target.shape, m)
+                              for uv, st, m in zip(uvs, strokes, factors)], px_per_mm, s)
+    x = _minimise(problem, floor / problem.scale, np.zeros_like(floor), np.full_like(floor, np.inf),
+                  s.max_iterations, s, record, tick)
+    t = x * problem.scale
+    on = (t >= s.switch_off * floor) & (t > 0.0)  # a point with no length and no dwell is off too
+    # floored solve on the canvas grid itself: over-paint is decided within a gray level, closer than the
+    # coarse grids' interpolation (about 0.5 % of the deposit) can tell
+    if any(m > 1 for m in factors):
+        problem = _Joint(target, [LayerOperator(uv, st, px_per_mm, target.shape) for uv, st in zip(uvs, strokes)],
+                         px_per_mm, s)
+    scale = problem.scale
+    lower = np.where(on, floor / scale, 0.0)
+    upper = np.where(on, np.inf, 0.0)
+    done[0] = s.max_iterations
+    x = _minimise(problem, np.maximum(t / scale, lower), lower, upper, max(1, s.max_iterations // 2), s, record,
+                  tick)
+    dwell = np.where(on, np.maximum(x * scale, floor), 0.0)  # exact floor despite rounding
     record.switched_off = int((~on).sum())
-    return dwell, on, record
+    return problem.parts(dwell), problem.parts(on), record

@@ -1,10 +1,15 @@
 """Stage 2: target + spray profile + layer schedule -> Plan (tool-paths in mm, dwell in s).
 
-Layers go from the largest stroke to the smallest. Each layer runs up to ``max_passes`` sub-iterations
-(passes): ITI = max(T - canvas, 0) -> region -> paths (rings for the paper's solver, lines for lsq) ->
-dwell times -> simulated canvas. A pass starts
-only while the layer's region still holds at least one stroke disk of area. The raster baseline is one
-layer of serpentine lines at the smallest stroke over everything still to paint, timed by the same solver.
+Layers go from the largest stroke to the smallest.
+
+- ``--solver lsq`` (default): every layer gets serpentine lines over the picture's ink, spaced
+  ``spacing_sigma`` of its stroke, and all layers' dwells are solved together (:mod:`paintcam.lsq`); points
+  the optimiser switches off split the lines into spray-on paths.
+- ``--solver paper``: each layer runs up to ``max_passes`` sub-iterations (passes): ITI = max(T - canvas,
+  0) -> region (opened with the stroke) -> offset rings -> dwell times by the paper's critical-point solver
+  -> simulated canvas. A pass starts only while the layer's region still holds one stroke disk of area.
+
+The raster baseline is one layer of serpentine lines at the smallest stroke, timed by the same solver.
 """
 
 from __future__ import annotations
@@ -29,8 +34,7 @@ __all__ = ["SOLVERS", "STRATEGIES", "Layer", "Plan", "PlanSettings", "plan", "si
 STRATEGIES = ("layered", "raster")
 SOLVERS = ("paper", "lsq")
 # passes per layer when PlanSettings.max_passes is None: the paper's critical-point solver leaves
-# under-paint that a second pass fills; lsq fills its layer in one solve, and a second pass on its spiky
-# leftovers mostly over-paints (cameraman, 800 mm: 6.8 % against 4.3 % of pixels)
+# under-paint that a second pass fills (lsq solves all layers at once, in one pass)
 PASSES = {"paper": 2, "lsq": 1}
 
 Progress = Callable[[str, float], None]
@@ -49,10 +53,9 @@ class PlanSettings:
     step_px: float = 1.0            # path points at most this far apart (canvas pixels)
     tolerance: float = TOLERANCE
     max_refinements: int = 10       # paper solver: over-paint refinements per pass
-    over_weight: float = 80.0       # lsq solver, last layer: weight of over-paint against under-paint
-    over_weight_early: float = 300.0  # lsq solver, earlier layers (their under-paint is left to the next)
-    headroom: float = 0.3           # lsq solver: an early layer aims at the least need within this many
-                                    # of the next stroke's diameters
+    over_weight: float = LsqSettings.over_weight   # lsq solver: weight of over-paint against under-paint
+    time_weight: float = LsqSettings.time_weight   # lsq solver: price of a second of paint time (mm^2 of
+                                                   # squared intensity error); higher is faster and coarser
 
 
 def validate_settings(s: PlanSettings) -> None:
@@ -71,8 +74,8 @@ def validate_settings(s: PlanSettings) -> None:
     positive("--vmax-mm-s", s.vmax_mm_s)
     positive("spacing_sigma", s.spacing_sigma)
     positive("over_weight", s.over_weight)
-    positive("over_weight_early", s.over_weight_early)
-    positive("--headroom", s.headroom)
+    if not (isinstance(s.time_weight, (int, float)) and math.isfinite(s.time_weight) and s.time_weight >= 0):
+        raise InputError(f"--time-weight must be a finite number >= 0, not {s.time_weight!r}")
     positive("step_px", s.step_px)
     if s.step_px > 1.0:
         raise InputError(f"step_px must be at most 1 canvas pixel, not {s.step_px:g}")
@@ -158,8 +161,19 @@ def _concat(parts: list[Toolpath]) -> Toolpath:
     return Toolpath.from_paths(paths, closed)
 
 
-def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSettings, raster: bool,
-                next_stroke: Stroke | None, report: Callable[[str, float], None]) -> tuple[Layer, np.ndarray]:
+def _to_mm(parts: list[Toolpath], ppm: float) -> Toolpath:
+    """Pixel coordinates -> canvas mm (pixel centre i sits at (i + 0.5) / px_per_mm)."""
+    return _concat(parts).scaled(1.0 / ppm, 0.5 / ppm)
+
+
+def _frozen(dwells: list[np.ndarray]) -> np.ndarray:
+    dwell = np.concatenate(dwells) if dwells else np.zeros(0)
+    dwell.setflags(write=False)
+    return dwell
+
+
+def _plan_paper_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSettings, raster: bool,
+                      report: Callable[[str, float], None]) -> tuple[Layer, np.ndarray]:
     ppm = target.px_per_mm
     spacing_mm = s.spacing_sigma * stroke.sigma_mm
     spacing_px = spacing_mm * ppm
@@ -172,60 +186,63 @@ def _plan_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: PlanSetti
     records: list[SolveRecord | LsqRecord] = []
     position = np.zeros(2)
     passes = 1 if raster else (s.max_passes or PASSES[s.solver])
-    lsq = s.solver == "lsq"
     for p in range(passes):
         iti = np.maximum(target.intensity - canvas, 0.0)
-        if lsq and next_stroke is not None:
-            # headroom: aim at the least need within a disk of `headroom` next-stroke diameters, so that
-            # this stroke leaves the variation at that scale to the finer strokes instead of over-painting
-            iti = cv2.erode(iti, disk(s.headroom * next_stroke.diameter_mm * ppm), borderType=cv2.BORDER_REPLICATE)
         if raster:
             mask = region_mask(iti, threshold, None)
             if not mask.any():
                 break
             tp = raster_paths(mask, spacing_px, s.step_px)
         else:
-            # the paper removes details smaller than the stroke and follows the region with offset rings.
-            # lsq decides itself how much of a narrow detail a stroke can paint, so its region is not
-            # opened; parallel lines cover such a ragged region evenly, where its rings crowd and gap
-            # (81/27/9, 800 mm: 7-9 % less paint time at the same RMSE and over-paint; docs/method.md)
-            mask = region_mask(iti, threshold, None if lsq else stroke.diameter_mm * ppm)
+            # the paper removes details smaller than the stroke and follows the region with offset rings
+            mask = region_mask(iti, threshold, stroke.diameter_mm * ppm)
             if mask.sum() < disk_area_px:
                 break
-            tp = raster_paths(mask, spacing_px, s.step_px) if lsq else \
-                pocket_paths(mask, spacing_px, s.step_px, start=position)
+            tp = pocket_paths(mask, spacing_px, s.step_px, start=position)
         if len(tp) == 0:
             break
-        record: SolveRecord | LsqRecord
-        if s.solver == "paper":
-            op = DepositOperator(tp.xy, kernel, canvas.shape)
-            settings = PaperSolverSettings(max_refinements=s.max_refinements, tolerance=s.tolerance)
+        op = DepositOperator(tp.xy, kernel, canvas.shape)
+        settings = PaperSolverSettings(max_refinements=s.max_refinements, tolerance=s.tolerance)
 
-            def solver_progress(f: float, p: int = p) -> None:
-                report(f"pass {p + 1}", (p + f) / passes)
+        def solver_progress(f: float, p: int = p) -> None:
+            report(f"pass {p + 1}", (p + f) / passes)
 
-            dwell, record = solve_paper(iti, op, tp.step_lengths(), vmax_px, settings, progress=solver_progress)
-        else:
-            report(f"pass {p + 1}", p / passes)
-            dwell, on, record = solve_lsq(iti, tp.xy, tp.step_lengths(), stroke, ppm, vmax_px,
-                                          LsqSettings(over_weight=s.over_weight if next_stroke is None
-                                                      else s.over_weight_early))
-            tp, order = tp.keep(on)
-            dwell = dwell[order]
-            op = DepositOperator(tp.xy, kernel, canvas.shape)
-            if len(tp) == 0:
-                break
+        dwell, record = solve_paper(iti, op, tp.step_lengths(), vmax_px, settings, progress=solver_progress)
         canvas = np.minimum(canvas + op.apply(dwell), 1.0)
         parts.append(tp)
         dwells.append(dwell)
         records.append(record)
         position = tp.xy[-1]
-    # pixel coordinates -> canvas mm (pixel centre i sits at (i + 0.5) / px_per_mm)
-    paths_mm = _concat(parts).scaled(1.0 / ppm, 0.5 / ppm)
-    dwell = np.concatenate(dwells) if dwells else np.zeros(0)
-    dwell.setflags(write=False)
-    layer = Layer(stroke, paths_mm, dwell, len(parts), spacing_mm, threshold, tuple(records))
+    layer = Layer(stroke, _to_mm(parts, ppm), _frozen(dwells), len(parts), spacing_mm, threshold, tuple(records))
     return layer, canvas
+
+
+def _plan_lsq(target: Target, strokes: list[Stroke], s: PlanSettings, progress: Progress | None) -> list[Layer]:
+    """All layers at once: lines over the picture's ink for every stroke, dwells by :func:`solve_lsq`."""
+    ppm = target.px_per_mm
+    mask = region_mask(target.intensity, s.tolerance, None)
+    paths = []
+    for k, stroke in enumerate(strokes):
+        if progress:
+            progress(f"paths {stroke.diameter_mm:g} mm", 0.02 * k / len(strokes))
+        paths.append(raster_paths(mask, s.spacing_sigma * stroke.sigma_mm * ppm, s.step_px))
+
+    def solver_progress(f: float) -> None:
+        if progress:
+            progress(f"solving {len(strokes)} layer(s) together", 0.02 + 0.98 * f)
+
+    settings = LsqSettings(over_weight=s.over_weight, time_weight=s.time_weight)
+    dwells, ons, record = solve_lsq(target.intensity, [tp.xy for tp in paths], [tp.step_lengths() for tp in paths],
+                                    strokes, ppm, s.vmax_mm_s * ppm, settings, progress=solver_progress)
+    layers = []
+    for stroke, tp, dwell, on in zip(strokes, paths, dwells, ons):
+        kept, order = tp.keep(on)
+        spacing_mm = s.spacing_sigma * stroke.sigma_mm
+        threshold = max(min_fill(stroke.ink_rate, spacing_mm, s.vmax_mm_s), s.tolerance)
+        parts = [kept] if len(kept) else []
+        layers.append(Layer(stroke, _to_mm(parts, ppm), _frozen([dwell[order]] if parts else []), len(parts),
+                            spacing_mm, threshold, (record,)))
+    return layers
 
 
 def plan(target: Target, profile: SprayProfile, settings: PlanSettings = PlanSettings(),
@@ -236,20 +253,21 @@ def plan(target: Target, profile: SprayProfile, settings: PlanSettings = PlanSet
     raster = settings.strategy == "raster"
     if raster:
         strokes = strokes[-1:]
-    canvas = np.zeros(target.intensity.shape, dtype=np.float32)
-    layers = []
-    for k, stroke in enumerate(strokes):
-        label = f"layer {k + 1}/{len(strokes)} ({stroke.diameter_mm:g} mm)"
+    h, w = target.intensity.shape
+    if settings.solver == "lsq":
+        layers = _plan_lsq(target, strokes, settings, progress)
+    else:
+        canvas = np.zeros(target.intensity.shape, dtype=np.float32)
+        layers = []
+        for k, stroke in enumerate(strokes):
+            label = f"layer {k + 1}/{len(strokes)} ({stroke.diameter_mm:g} mm)"
 
-        def report(what: str, fraction: float, k: int = k, label: str = label) -> None:
-            if progress:
-                progress(f"{label} {what}", (k + fraction) / len(strokes))
+            def report(what: str, fraction: float, k: int = k, label: str = label) -> None:
+                if progress:
+                    progress(f"{label} {what}", (k + fraction) / len(strokes))
 
-        report("paths", 0.0)
-        following = strokes[k + 1] if k + 1 < len(strokes) else None
-        layer, canvas = _plan_layer(target, canvas, stroke, settings, raster, following, report)
-        layers.append(layer)
+            layer, canvas = _plan_paper_layer(target, canvas, stroke, settings, raster, report)
+            layers.append(layer)
     if progress:
         progress("done", 1.0)
-    h, w = target.intensity.shape
     return Plan(w, h, target.px_per_mm, tuple(layers), settings, profile.name)

@@ -1,12 +1,12 @@
-"""The full-pixel optimiser: exact operator, adjoint, bounds, switching off, multi-resolution."""
+"""The full-pixel optimiser: exact operator, adjoint, bounds, switching off, multi-resolution, joint layers."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from paintcam.lsq import LsqSettings, solve_lsq
-from paintcam.paths import pocket_paths, region_mask
+from paintcam.lsq import LayerOperator, LsqRecord, LsqSettings, _Joint, _minimise, solve_lsq
+from paintcam.paths import raster_paths, region_mask
 from paintcam.spray import Stroke, stroke_kernel
 from paintcam.timing import DepositOperator
 
@@ -46,11 +46,27 @@ def test_adjoint_identity_in_double_precision(rng):
     assert abs(lhs - float(x @ op.adjoint(y))) <= 1e-9 * max(1.0, abs(lhs))
 
 
+def test_coarse_operator_has_an_exact_adjoint_and_follows_the_fine_one(rng):
+    big = Stroke(sigma_mm=9.0, peak_rate_per_s=0.3, truncation_sigma=2.0, standoff_mm=90.0)
+    uv = rng.uniform(0, 120, (400, 2))
+    coarse = LayerOperator(uv, big, 1.0, (120, 130), coarse=3)
+    x, y = rng.normal(size=400), rng.normal(size=(120, 130)).astype(np.float32)
+    lhs = float(np.sum(coarse.apply(x).astype(np.float64) * y))
+    assert abs(lhs - float(x @ coarse.adjoint(y))) <= 1e-4 * max(1.0, abs(lhs))  # float32 grids
+    t = rng.uniform(0, 0.01, 400)
+    fine = LayerOperator(uv, big, 1.0, (120, 130)).apply(t)
+    inner = np.s_[30:-30, 30:-30]
+    err = coarse.apply(t)[inner] - fine[inner]
+    # the deposit through the coarse grid is within 1.5 % RMS of the exact one, 0.5 % on average
+    assert np.sqrt(np.mean(err**2)) < 0.015 * fine[inner].mean()
+    assert abs(err.mean()) < 0.005 * fine[inner].mean()
+
+
 def case():
     yy, xx = np.mgrid[0:90, 0:120]
     iti = (0.05 + 0.4 * (xx / 120.0) * (yy / 90.0)).astype(np.float32)
     iti[40:50, 30:60] = 0.0  # a white bar the strokes must avoid
-    tp = pocket_paths(region_mask(iti, 1 / 255, None), 4.5, 1.0)
+    tp = raster_paths(region_mask(iti, 1 / 255, None), 4.5, 1.0)
     return iti, tp
 
 
@@ -58,7 +74,7 @@ def case():
 def test_solver_never_breaks_its_bounds(vmax):
     iti, tp = case()
     ds = tp.step_lengths()
-    dwell, on, rec = solve_lsq(iti, tp.xy, ds, STROKE, 1.0, vmax)
+    (dwell,), (on,), rec = solve_lsq(iti, [tp.xy], [ds], [STROKE], 1.0, vmax)
     assert np.all(dwell[on] >= ds[on] / vmax) and np.all(dwell[~on] == 0)
     assert rec.switched_off == int((~on).sum())
     if vmax == 30.0:  # at a low speed limit the floor binds: points are switched off where little is needed
@@ -71,30 +87,76 @@ def test_solver_never_breaks_its_bounds(vmax):
 def test_lsq_paints_closer_than_the_floor_alone():
     iti, tp = case()
     ds = tp.step_lengths()
-    dwell, _on, _ = solve_lsq(iti, tp.xy, ds, STROKE, 1.0, 1000.0)
+    (dwell,), _, _ = solve_lsq(iti, [tp.xy], [ds], [STROKE], 1.0, 1000.0, LsqSettings(time_weight=0.0))
     op = DepositOperator(tp.xy, stroke_kernel(STROKE, 1.0), iti.shape)
     r = op.apply(dwell) - iti
     inner = np.s_[10:-10, 10:-10]
     assert np.sqrt(np.mean(r[inner] ** 2)) < 0.03
     assert np.mean(r[inner] > 1 / 255) < 0.1
-    # a safety margin trades a little under-paint for less over-paint
-    dwell_m, _, _ = solve_lsq(iti, tp.xy, ds, STROKE, 1.0, 1000.0, LsqSettings(margin=2 / 255))
-    r_m = op.apply(dwell_m) - iti
-    assert np.mean(r_m[inner] > 1 / 255) < 0.5 * np.mean(r[inner] > 1 / 255)
+    floor_only = op.apply(ds / 1000.0) - iti
+    assert np.sqrt(np.mean(r[inner] ** 2)) < 0.2 * np.sqrt(np.mean(floor_only[inner] ** 2))
+
+
+def test_projected_lbfgs_reaches_the_scipy_optimum(rng):
+    from scipy.optimize import Bounds, minimize
+
+    iti, tp = case()
+    ds = tp.step_lengths()
+    s = LsqSettings(time_weight=0.05, ftol=0.0)
+    problem = _Joint(iti, [LayerOperator(tp.xy, STROKE, 1.0, iti.shape)], 1.0, s)
+    lower = ds / 100.0 / problem.scale  # a binding floor: vmax 100 px/s
+    upper = np.full_like(lower, np.inf)
+    ours = _minimise(problem, lower, lower, upper, 400, s, LsqRecord(), lambda: None)
+
+    def fg(x):
+        r = problem.forward(x) - problem.target
+        return problem.value(r, x), problem.gradient(r)
+
+    ref = minimize(fg, lower, jac=True, method="L-BFGS-B", bounds=Bounds(lower, upper),
+                   options={"maxiter": 2000, "ftol": 1e-14, "gtol": 1e-12})
+    f_ours = problem.value(problem.forward(ours) - problem.target, ours)
+    assert np.all(ours >= lower)
+    assert f_ours <= ref.fun * (1 + 1e-4)
 
 
 def test_multi_resolution_matches_the_full_grid():
     big = Stroke(sigma_mm=9.0, peak_rate_per_s=0.3, truncation_sigma=2.0, standoff_mm=90.0)
     yy, xx = np.mgrid[0:160, 0:160]
     iti = (0.2 + 0.2 * np.sin(xx / 25.0) * np.cos(yy / 30.0)).astype(np.float32)
-    tp = pocket_paths(region_mask(iti, 1 / 255, 36.0), 13.5, 1.0)
+    tp = raster_paths(region_mask(iti, 1 / 255, None), 13.5, 1.0)
     ds = tp.step_lengths()
-    fast, _, rec = solve_lsq(iti, tp.xy, ds, big, 1.0, 1000.0)
-    full, _, rec_full = solve_lsq(iti, tp.xy, ds, big, 1.0, 1000.0,
-                                  LsqSettings(coarse_sigma_px=1e9, max_iterations=400))
-    assert rec.coarse_factor == 3 and rec_full.coarse_factor == 1
+    (fast,), _, rec = solve_lsq(iti, [tp.xy], [ds], [big], 1.0, 1000.0)
+    (full,), _, rec_full = solve_lsq(iti, [tp.xy], [ds], [big], 1.0, 1000.0, LsqSettings(coarse_sigma_px=1e9))
+    assert rec.coarse_factors == (3,) and rec_full.coarse_factors == (1,)
     op = DepositOperator(tp.xy, stroke_kernel(big, 1.0), iti.shape)
     a, b = op.apply(fast), op.apply(full)
     # the two canvases agree within 0.005 RMS (intensity), and within 2 % of the ink laid
     assert np.sqrt(np.mean((a - b) ** 2)) < 0.005
     assert abs(a.sum() / b.sum() - 1) < 0.02
+
+
+def test_joint_layers_put_the_smooth_part_into_the_big_stroke():
+    """A smooth ramp with a fine dark bar: together, the big stroke lays the ramp and the small one the bar."""
+    big = Stroke(sigma_mm=9.0, peak_rate_per_s=0.3, truncation_sigma=2.0, standoff_mm=90.0)
+    small = Stroke(sigma_mm=1.5, peak_rate_per_s=0.3, truncation_sigma=2.0, standoff_mm=15.0)
+    yy, xx = np.mgrid[0:120, 0:160]
+    target = (0.15 + 0.15 * xx / 160.0).astype(np.float32)
+    target[55:62, 20:140] += 0.3
+    mask = region_mask(target, 1 / 255, None)
+    tps = [raster_paths(mask, 1.5 * st.sigma_mm, 1.0) for st in (big, small)]
+    args = ([tp.xy for tp in tps], [tp.step_lengths() for tp in tps], [big, small], 1.0, 1000.0)
+    dwells, _, _ = solve_lsq(target, *args)
+    (alone,), _, _ = solve_lsq(target, [tps[1].xy], [tps[1].step_lengths()], [small], 1.0, 1000.0)
+
+    def canvas(pairs):
+        return sum(DepositOperator(tp.xy, stroke_kernel(st, 1.0), target.shape).apply(d) for tp, st, d in pairs)
+
+    inner = np.s_[20:-20, 20:-20]
+    joint = canvas(zip(tps, (big, small), dwells))
+    fine = canvas([(tps[1], small, alone)])
+    rmse = lambda c: float(np.sqrt(np.mean((c[inner] - target[inner]) ** 2)))  # noqa: E731
+    # a quarter of the small stroke's time, at an RMSE within 1.5x of it (both under 1/255 * 3)
+    assert sum(d.sum() for d in dwells) < 0.25 * alone.sum()
+    assert rmse(joint) < max(1.5 * rmse(fine), 3 / 255)
+    # the big stroke lays most of the ink
+    assert dwells[0].sum() * big.ink_rate > 3 * dwells[1].sum() * small.ink_rate
