@@ -93,25 +93,26 @@ def cli() -> None:
 @click.option("--vmax-mm-s", type=float, default=1000.0, show_default=True,
               help="Speed limit of the gun along the path, mm/s. Sets the shortest dwell per point.")
 @click.option("--strategy", type=click.Choice(STRATEGIES), default="layered", show_default=True,
-              help="layered: strokes of decreasing size over offset rings. raster: printer-like "
+              help="layered: strokes of decreasing size, largest first. raster: printer-like "
                    "serpentine lines at the smallest stroke (the paper's comparator).")
 @click.option("--solver", type=click.Choice(SOLVERS), default="lsq", show_default=True,
-              help="Dwell-time solver. lsq: asymmetric least squares over every pixel the strokes reach "
-                   "(over-paint weighs more than under-paint). paper: the 2015 paper's critical points "
-                   "with over-paint refinement (slower, coarser; see docs/benchmarks.md).")
+              help="Dwell-time solver. lsq: all layers at once, by least squares over every pixel "
+                   "(over-paint weighs more than under-paint) plus the price of paint time. paper: the "
+                   "2015 paper's critical points on offset rings, layer by layer (slower to paint, "
+                   "coarser; see docs/benchmarks.md).")
 @click.option("--max-passes", type=click.IntRange(1, 10), default=None,
-              help="Sub-iterations per layer, while regions at that stroke size remain "
-                   "[default: 2 with --solver paper, 1 with lsq].")
-@click.option("--headroom", type=float, default=PlanSettings.headroom, show_default=True,
-              help="lsq: how far below the need an earlier (larger) layer aims, as the diameter of the "
-                   "neighbourhood whose least need it aims at, in diameters of the next stroke. Lower: "
-                   "faster, more over-paint; higher: slower, less (docs/benchmarks.md has the trade-off).")
+              help="--solver paper: sub-iterations per layer, while regions at that stroke size remain "
+                   "[default: 2].")
+@click.option("--time-weight", type=float, default=PlanSettings.time_weight, show_default=True,
+              help="--solver lsq: what a second of paint time is worth, in mm^2 of squared intensity "
+                   "error. Higher: faster and coarser; 0: the best picture whatever the time "
+                   "(docs/benchmarks.md has the trade-off).")
 @click.option("--compare-raster", is_flag=True,
               help="Also plan the raster baseline and report the paint-time ratio (doubles the work).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
 def plan_cmd(image: Path, out_dir: Path, width_mm: float | None, px_per_mm: float, spray: str,
              strokes_mm: str, stroke_range_mm: str, quality: float, vmax_mm_s: float, strategy: str,
-             solver: str, max_passes: int, headroom: float, compare_raster: bool, quiet: bool) -> None:
+             solver: str, max_passes: int, time_weight: float, compare_raster: bool, quiet: bool) -> None:
     """Plan IMAGE (PNG, JPEG or TIFF; 8/16-bit; gray, RGB or RGBA on white) into layered tool-paths.
 
     Writes to the job folder: report.json (paint time in s, quality, per-layer figures), plan.npz (paths
@@ -137,7 +138,7 @@ def plan_cmd(image: Path, out_dir: Path, width_mm: float | None, px_per_mm: floa
     else:
         strokes = _parse_strokes(strokes_mm)
     settings = PlanSettings(strokes_mm=strokes, vmax_mm_s=vmax_mm_s, strategy=strategy,
-                            solver=solver, max_passes=max_passes, headroom=headroom)
+                            solver=solver, max_passes=max_passes, time_weight=time_weight)
     with _Bar("planning", quiet) as bar:
         report = plan_job(image, out_dir, settings, spray=spray, width_mm=width_mm, px_per_mm=px_per_mm,
                           compare_raster=compare_raster, progress=bar, auto=auto)
