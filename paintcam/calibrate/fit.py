@@ -10,7 +10,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.optimize import OptimizeWarning, curve_fit
 
-__all__ = ["GaussFit", "barycentre", "find_spots", "fit_gaussian", "gaussian", "robust_std"]
+__all__ = ["GaussFit", "barycentre", "find_spots", "fit_gaussian", "gaussian", "majority", "robust_std"]
 
 
 def robust_std(values: np.ndarray) -> float:
@@ -20,6 +20,11 @@ def robust_std(values: np.ndarray) -> float:
     if v.size == 0:
         return 0.0
     return float(1.4826 * np.median(np.abs(v - np.median(v))))
+
+
+def majority(votes: list[float]) -> float:
+    """The most common value; a tie goes to the larger (a 3-sigma truncation keeps more of the stroke)."""
+    return max(set(votes), key=lambda v: (votes.count(v), v))
 
 
 def gaussian(r: np.ndarray, peak: float, sigma: float, background: float) -> np.ndarray:

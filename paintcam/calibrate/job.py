@@ -22,7 +22,7 @@ from ..errors import InputError
 from ..jobio import atomic_write_bytes, write_figure, write_json
 from ..spray import SprayProfile, load_profile
 from .cone import ConeFit, FlowLawFit, fit_cone, fit_flow_law, make_profile, profile_toml
-from .fit import fit_gaussian
+from .fit import fit_gaussian, majority
 from .manifest import Manifest, load_manifest
 from .scan import ScanResult, analyse_scan, load_scan
 from .video import VideoResult, analyse_video, read_video
@@ -122,7 +122,7 @@ def calibrate(manifest: Manifest, progress: Progress | None = None) -> Calibrati
         warnings.append(f"{where}: sigma varies too little over the distances to tell constant peak from constant "
                         f"flow; took {flow.law}")
     votes = [s.truncation_suggested for s in scans]
-    truncation = max(set(votes), key=lambda v: (votes.count(v), v))
+    truncation = majority(votes)
     if len(set(votes)) > 1:
         warnings.append(f"{where}: the scans suggest different truncations ({', '.join(f'{v:g}' for v in votes)} "
                         f"sigma); took {truncation:g}")

@@ -35,7 +35,7 @@ from scipy import ndimage
 
 from ..errors import InputError
 from ..target import load_gray
-from .fit import GaussFit, barycentre, find_spots, fit_gaussian, robust_std
+from .fit import GaussFit, barycentre, find_spots, fit_gaussian, majority, robust_std
 from .manifest import ScanEntry
 
 __all__ = ["BurstFit", "ScanResult", "analyse_scan", "load_scan"]
@@ -109,8 +109,7 @@ class ScanResult:
 
     @property
     def truncation_suggested(self) -> float:
-        votes = [b.truncation_suggested for b in self.bursts]
-        return max(set(votes), key=lambda v: (votes.count(v), v))
+        return majority([b.truncation_suggested for b in self.bursts])
 
     def as_dict(self) -> dict:
         s, se = self.sigma_mm
