@@ -5,9 +5,10 @@ command (`paintcam plan ... -q`) in a subprocess; wall time and peak RSS are tha
 
     python benchmarks/paper_case.py [--pictures samples/cameraman.png ...] [--out DIR]
 
-Per picture: the raster at 9 mm (lsq), layered 81/27/9 with the paper's solver and with lsq, and
---strokes-mm auto over 9-81 mm (with every schedule it planned: the paint-time/RMSE front). Ratios and the
-figures in brackets are against the lsq raster of the same picture.
+Per picture: the raster at 9 mm (lsq, the reference: time weight 0, the best picture a raster gives), the
+same raster at the default time weight (for comparison), layered 81/27/9 with the paper's solver and with
+lsq, and --strokes-mm auto over 9-81 mm (with every schedule it planned: the paint-time/RMSE front). Ratios
+and the figures in brackets are against the reference raster of the same picture.
 """
 
 from __future__ import annotations
@@ -31,8 +32,14 @@ PICTURES = [ROOT / "samples" / n for n in ("cameraman.png", "astronaut.png", "co
 
 
 def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[str]) -> dict:
-    strokes = ["--strokes-mm", "auto", "--stroke-range-mm", "9,81"] if strategy == "auto" else \
-        ["--strokes-mm", "81,27,9", "--strategy", strategy]
+    if strategy == "auto":
+        strokes = ["--strokes-mm", "auto", "--stroke-range-mm", "9,81"]
+    elif strategy == "raster":  # the reference: the best picture a raster gives (paintcam.planner.reference_raster)
+        strokes = ["--strokes-mm", "9", "--strategy", "raster", "--time-weight", "0"]
+    elif strategy == "raster-priced":  # the raster with the default price on paint time, for comparison
+        strokes = ["--strokes-mm", "9", "--strategy", "raster"]
+    else:
+        strokes = ["--strokes-mm", "81,27,9", "--strategy", strategy]
     cmd = [sys.executable, "-m", "paintcam", "plan", str(picture), "-o", str(out), "--width-mm", "800",
            *strokes, "--vmax-mm-s", "1000", "--spray", "paper-2015", "--solver", solver, "-q", *extra]
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
@@ -47,7 +54,7 @@ def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[s
     return report
 
 
-RUNS = [("lsq", "raster"), ("paper", "layered"), ("lsq", "layered"), ("lsq", "auto")]
+RUNS = [("lsq", "raster"), ("lsq", "raster-priced"), ("paper", "layered"), ("lsq", "layered"), ("lsq", "auto")]
 
 
 def main() -> None:

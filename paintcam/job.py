@@ -9,7 +9,6 @@ from __future__ import annotations
 import resource
 import time
 from collections.abc import Callable
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +17,7 @@ import numpy as np
 from .errors import InputError
 from .jobio import write_figure, write_json, write_png
 from .planio import write_plan
-from .planner import Plan, PlanSettings, plan, simulate, validate_settings
+from .planner import Plan, PlanSettings, plan, reference_raster, simulate, validate_settings
 from .report import plan_report
 from .schedule import AutoSettings, choose_schedule, validate_auto
 from .spray import load_profile
@@ -85,7 +84,7 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
     else:
         result = plan(target, profile, settings, progress=part(0.0, share))
         if compare_raster and settings.strategy != "raster":
-            raster = plan(target, profile, replace(settings, strategy="raster"),
+            raster = plan(target, profile, reference_raster(settings),
                           progress=part(share, 0.85, "raster baseline: "))
             extra["raster_baseline"] = _baseline(result, raster, target.intensity)
     canvases = simulate(result)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -29,7 +29,8 @@ from .spray import SprayProfile, Stroke, stroke_kernel
 from .target import Target
 from .timing import DepositOperator, PaperSolverSettings, SolveRecord, solve_paper
 
-__all__ = ["SOLVERS", "STRATEGIES", "Layer", "Plan", "PlanSettings", "plan", "simulate", "validate_settings"]
+__all__ = ["SOLVERS", "STRATEGIES", "Layer", "Plan", "PlanSettings", "plan", "reference_raster", "simulate",
+           "validate_settings"]
 
 STRATEGIES = ("layered", "raster")
 SOLVERS = ("paper", "lsq")
@@ -85,6 +86,13 @@ def validate_settings(s: PlanSettings) -> None:
         raise InputError(f"--solver must be one of {', '.join(SOLVERS)}, not '{s.solver}'")
     if (s.max_passes is not None and s.max_passes < 1) or s.max_refinements < 0:
         raise InputError("max_passes must be >= 1 and max_refinements >= 0")
+
+
+def reference_raster(settings: PlanSettings, diameter_mm: float | None = None) -> PlanSettings:
+    """The raster baseline that layered plans are measured against: serpentine lines at the smallest stroke
+    (or ``diameter_mm``), painted for the best picture it can give (lsq: no price on paint time)."""
+    d = settings.strokes_mm[-1] if diameter_mm is None else diameter_mm
+    return replace(settings, strategy="raster", strokes_mm=(d,), time_weight=0.0)
 
 
 @dataclass(frozen=True)

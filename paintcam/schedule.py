@@ -29,7 +29,7 @@ from multiprocessing import get_context
 
 from .canvas import quality as measure
 from .errors import InputError
-from .planner import Plan, PlanSettings, plan, simulate
+from .planner import Plan, PlanSettings, plan, reference_raster, simulate
 from .spray import SprayProfile
 from .target import Target, _available_bytes, estimate_memory_bytes
 
@@ -120,7 +120,7 @@ def choose_schedule(target: Target, profile: SprayProfile, settings: PlanSetting
     """Plan every candidate schedule and the raster; return the fastest candidate within the quality bound."""
     validate_auto(auto, profile)
     schedules = candidate_schedules(auto.range_mm, auto.counts)
-    jobs = [replace(settings, strategy="raster", strokes_mm=(auto.range_mm[0],))]
+    jobs = [reference_raster(settings, auto.range_mm[0])]
     jobs += [replace(settings, strategy="layered", strokes_mm=s) for s in schedules]
     results: dict[int, tuple[Plan, Candidate]] = {}
     workers = max(1, min(auto.workers, os.cpu_count() or 1, len(jobs)))
