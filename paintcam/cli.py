@@ -83,7 +83,8 @@ def cli() -> None:
               help="Spray profile: a name under calibration/ or the path of a profile .toml.")
 @click.option("--strokes-mm", default="81,27,9", show_default=True,
               help="Stroke diameters in mm (twice the truncation radius), largest first, comma-separated; "
-                   "or 'auto': plan schedules of 3 to 7 diameters across --stroke-range-mm and keep the "
+                   "or 'auto': plan schedules of 3, 5 and 7 diameters across --stroke-range-mm (with lsq, "
+                   "each at 1, 1.25 and 1.6 x --time-weight) and keep the "
                    "fastest within --quality (several times the work; draws front.png).")
 @click.option("--stroke-range-mm", default="9,81", show_default=True,
               help="With --strokes-mm auto: smallest and largest stroke diameter in mm.")
@@ -166,7 +167,8 @@ def _summary(report: dict, out_dir: Path) -> None:
                   f" | compute {report['compute_s']:.1f} s")
     sched = report.get("schedule")
     if sched:
-        console.print(f"auto: chose {'/'.join(f'{d:g}' for d in sched['chosen'])} mm of "
+        weight = f" at time weight {sched['chosen_time_weight']:g}" if sched.get("chosen_time_weight") else ""
+        console.print(f"auto: chose {'/'.join(f'{d:g}' for d in sched['chosen'])} mm{weight} of "
                       f"{len(sched['candidates'])} schedules (RMSE bound {sched['rmse_bound']:.4f}); see front.png")
     base = report.get("raster_baseline")
     if base:

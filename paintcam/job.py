@@ -95,14 +95,15 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
     if choice is not None and not choice.met:
         report["messages"].append(
             f"no schedule reached RMSE {choice.quality:g} x the raster's ({choice.quality * choice.raster.rmse:.4f}); "
-            f"kept the closest, {'/'.join(f'{d:g}' for d in choice.chosen.strokes_mm)} mm (RMSE "
+            f"kept the closest, {choice.chosen.label} (mm @ time weight; RMSE "
             f"{choice.chosen.rmse:.4f}); raise --quality or widen --stroke-range-mm")
     front = None
     if choice is not None:
         from . import plots
 
         sch = extra["schedule"]
-        front = plots.front_figure(sch["candidates"], sch["raster"], sch["chosen"], sch["rmse_bound"])
+        front = plots.front_figure(sch["candidates"], sch["raster"], sch["chosen"], sch["rmse_bound"],
+                                   sch["chosen_time_weight"])
     files = _write_plan_folder(out, result, target.intensity, canvases)
     if front is not None:
         write_figure(out / "front.png", front)

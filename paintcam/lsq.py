@@ -145,9 +145,6 @@ class _Joint:
         """d(misfit)/d(residual) per pixel."""
         return r * np.where(r > 0, self.over, np.float32(1.0)) * self.area
 
-    def curvature(self, r: np.ndarray) -> np.ndarray:
-        return np.where(r > 0, self.over, np.float32(1.0)) * self.area
-
     def gradient(self, r: np.ndarray) -> np.ndarray:
         slope = self.slope(r)
         return np.concatenate([op.adjoint(slope) for op in self.ops]) * self.scale + self.linear
@@ -159,11 +156,13 @@ class _Joint:
     def line_minimum(self, r: np.ndarray, q: np.ndarray, d: np.ndarray) -> float:
         """argmin over [0, 1] of f(x + lam d), where ``q = A d``: safeguarded Newton on the piecewise quadratic."""
         lam, z = 0.0, r
-        qq = q * q
+        wq = q * self.area
+        wqq = wq * q
         slope_lin = float(self.linear @ d)
-        for _ in range(8):
-            d1 = float(np.add.reduce((self.slope(z) * q).ravel(), dtype=np.float64)) + slope_lin
-            d2 = float(np.add.reduce((self.curvature(z) * qq).ravel(), dtype=np.float64))
+        for _ in range(6):
+            w = np.where(z > 0, self.over, np.float32(1.0))
+            d1 = float(np.add.reduce((w * z * wq).ravel(), dtype=np.float64)) + slope_lin
+            d2 = float(np.add.reduce((w * wqq).ravel(), dtype=np.float64))
             if d2 <= 0:
                 break
             new = min(1.0, max(0.0, lam - d1 / d2))
@@ -176,8 +175,11 @@ class _Joint:
 
 
 def _two_loop(g: np.ndarray, pairs: list[tuple[np.ndarray, np.ndarray, float]], free: np.ndarray) -> np.ndarray:
-    """L-BFGS direction ``-H g`` from the gradient on the free variables; fixed ones get 0."""
-    q = np.where(free, g, 0.0)
+    """L-BFGS direction ``-H g`` from the gradient on the free variables; fixed ones get 0.
+
+    The pairs are kept in float32 (half the memory traffic; the direction needs no more precision).
+    """
+    q = np.where(free, g, 0.0).astype(np.float32)
     alphas = []
     for s_vec, y_vec, rho in reversed(pairs):
         a = rho * float(s_vec @ q)
@@ -188,7 +190,7 @@ def _two_loop(g: np.ndarray, pairs: list[tuple[np.ndarray, np.ndarray, float]], 
     for (s_vec, y_vec, rho), a in zip(pairs, reversed(alphas)):
         q += (a - rho * float(y_vec @ q)) * s_vec
     q[~free] = 0.0
-    return -q
+    return -q.astype(np.float64)
 
 
 def _minimise(problem: _Joint, x: np.ndarray, lower: np.ndarray, upper: np.ndarray, iterations: int,
@@ -233,7 +235,7 @@ def _minimise(problem: _Joint, x: np.ndarray, lower: np.ndarray, upper: np.ndarr
         s_vec, y_vec = x_new - x, g_new - g
         sy = float(s_vec @ y_vec)
         if sy > 1e-12 * float(np.sqrt((s_vec @ s_vec) * (y_vec @ y_vec))):
-            pairs.append((s_vec, y_vec, 1.0 / sy))
+            pairs.append((s_vec.astype(np.float32), y_vec.astype(np.float32), 1.0 / sy))
             if len(pairs) > s.memory:
                 pairs.pop(0)
         x, g = x_new, g_new

@@ -12,7 +12,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import matplotlib.ticker
 import numpy as np
-from matplotlib.collections import LineCollection
 
 from .planner import Plan
 
@@ -52,32 +51,24 @@ def layers_figure(plan: Plan, target: np.ndarray, canvases: list[np.ndarray]):
 
 
 def paths_figure(plan: Plan, k: int, iti: np.ndarray):
-    """Layer ``k`` (0-based): its rings over the ITI it was given, coloured by speed (the paper's Fig. 11)."""
+    """Layer ``k`` (0-based): its paths over the ITI it was given, coloured by speed (the paper's Fig. 11)."""
     layer = plan.layers[k]
     fig, ax = plt.subplots(figsize=(7, 7 * plan.height_px / plan.width_px + 0.6), dpi=110)
     _show(ax, iti, plan, f"layer {k + 1}: {layer.stroke.diameter_mm:g} mm stroke, standoff "
                          f"{layer.stroke.standoff_mm:.0f} mm, {layer.paths.n_paths} paths, "
                          f"{layer.path_length_mm / 1000:,.1f} m", alpha=0.5)
+    # the points are at most a canvas pixel apart: drawn as pixels, coloured by speed, they are the lines
+    # (a LineCollection of 200,000 segments took seconds to draw)
     speed = layer.speed_mm_s()
-    segs, colours = [], []
-    for p in range(layer.paths.n_paths):
-        a, b = layer.paths.offsets[p], layer.paths.offsets[p + 1]
-        pts = layer.paths.xy[a:b]
-        if layer.paths.closed[p] and len(pts) > 2:
-            pts = np.vstack([pts, pts[:1]])
-            sp = np.append(speed[a:b], speed[a])
-        else:
-            sp = speed[a:b]
-        if len(pts) < 2:
-            continue
-        segs.append(np.stack([pts[:-1], pts[1:]], axis=1))
-        colours.append(0.5 * (sp[:-1] + sp[1:]))
-    if segs:
-        lines: list = list(np.concatenate(segs))
-        lc = LineCollection(lines, array=np.concatenate(colours), cmap="viridis", linewidths=0.6,
-                            norm=plt.Normalize(0, plan.settings.vmax_mm_s))
-        ax.add_collection(lc)
-        fig.colorbar(lc, ax=ax, fraction=0.04, pad=0.02).set_label("speed (mm/s)", fontsize=8)
+    ij = np.floor(layer.paths.xy * plan.px_per_mm).astype(np.int64)
+    ij[:, 0] = np.clip(ij[:, 0], 0, plan.width_px - 1)
+    ij[:, 1] = np.clip(ij[:, 1], 0, plan.height_px - 1)
+    image = np.full(plan.shape, np.nan, dtype=np.float32)
+    image[ij[:, 1], ij[:, 0]] = speed
+    extent = (0, plan.width_px / plan.px_per_mm, 0, plan.height_px / plan.px_per_mm)
+    shown = ax.imshow(np.ma.masked_invalid(image), cmap="viridis", vmin=0, vmax=plan.settings.vmax_mm_s,
+                      origin="lower", extent=extent, interpolation="nearest")
+    fig.colorbar(shown, ax=ax, fraction=0.04, pad=0.02).set_label("speed (mm/s)", fontsize=8)
     fig.tight_layout()
     return fig
 
@@ -122,7 +113,8 @@ def speed_figure(plan: Plan, excerpt_m: float = 2.0):
     return fig
 
 
-def front_figure(candidates: list[dict], raster: dict, chosen: list[float], rmse_bound: float):
+def front_figure(candidates: list[dict], raster: dict, chosen: list[float], rmse_bound: float,
+                 chosen_time_weight: float | None = None):
     """Paint time against RMSE of every schedule ``--strokes-mm auto`` planned, with the raster and the bound.
 
     ``candidates``, ``raster``: dicts with ``strokes_mm``, ``paint_time_s``, ``rmse`` (``Candidate.as_dict``).
@@ -132,9 +124,11 @@ def front_figure(candidates: list[dict], raster: dict, chosen: list[float], rmse
     e = np.array([c["rmse"] for c in candidates])
     ax.plot(t, e, "o", color="tab:blue", label="layered schedules")
     for c, x, y in zip(candidates, t, e):
-        ax.annotate("/".join(f"{d:g}" for d in c["strokes_mm"]), (x, y), fontsize=7, xytext=(4, 4),
-                    textcoords="offset points")
-        if list(c["strokes_mm"]) == list(chosen):
+        label = "/".join(f"{d:g}" for d in c["strokes_mm"])
+        if c.get("time_weight"):
+            label += f" @{c['time_weight']:g}"
+        ax.annotate(label, (x, y), fontsize=6, xytext=(4, 4), textcoords="offset points")
+        if list(c["strokes_mm"]) == list(chosen) and c.get("time_weight") == chosen_time_weight:
             ax.plot([x], [y], "o", ms=12, mfc="none", mec="tab:green", mew=2, label="chosen")
     ax.plot([raster["paint_time_s"] / 3600.0], [raster["rmse"]], "s", color="tab:gray",
             label=f"raster at {raster['strokes_mm'][0]:g} mm")
@@ -144,7 +138,7 @@ def front_figure(candidates: list[dict], raster: dict, chosen: list[float], rmse
     ax.xaxis.set_minor_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}" if v < 10 else ""))
     ax.set_xlabel("paint time (h, log scale)", fontsize=8)
     ax.set_ylabel("RMSE of the simulated canvas (intensity)", fontsize=8)
-    ax.set_title("--strokes-mm auto: paint time against quality, diameters in mm", fontsize=9)
+    ax.set_title("--strokes-mm auto: paint time against quality (diameters in mm @ time weight)", fontsize=9)
     ax.tick_params(labelsize=7)
     ax.legend(fontsize=7)
     fig.tight_layout()

@@ -5,7 +5,9 @@ so more intermediate diameters move ink into faster strokes; each extra layer al
 under-paint. The trade-off depends on the picture, so this module plans it rather than guessing:
 
 1. Candidates: for every layer count in ``counts``, diameters in geometric progression from the largest to
-   the smallest of the allowed range (3 layers over 9-81 mm is the paper's 81/27/9).
+   the smallest of the allowed range (3 layers over 9-81 mm is the paper's 81/27/9); with the lsq solver,
+   each at ``time_weights`` times ``--time-weight`` (the price of paint time sets how much quality a
+   schedule trades for speed, so the front is over both).
 2. Every candidate is planned in full, on the real grid (no preview grid: at half resolution the paint
    time came out 27 % low and the ranking changed), with the raster at the smallest stroke as the quality
    reference. One plan at a time by default: planning is memory-bound, and on the 2-core development
@@ -43,7 +45,8 @@ class AutoSettings:
     """What ``--strokes-mm auto`` searches. Diameters in mm; ``quality``: allowed RMSE over the raster's."""
 
     range_mm: tuple[float, float] = (9.0, 81.0)   # smallest and largest diameter
-    counts: tuple[int, ...] = (3, 4, 5, 6, 7)     # layer counts tried
+    counts: tuple[int, ...] = (3, 5, 7)           # layer counts tried
+    time_weights: tuple[float, ...] = (1.0, 1.25, 1.6)  # lsq: multiples of --time-weight tried per count
     quality: float = 1.10
     workers: int = 1                              # plans at once (see the module's note on cores)
 
@@ -55,10 +58,16 @@ class Candidate:
     rmse: float
     ssim: float
     overpaint_fraction: float
+    time_weight: float = 0.0
+
+    @property
+    def label(self) -> str:
+        return "/".join(f"{d:g}" for d in self.strokes_mm) + (f" @{self.time_weight:g}" if self.time_weight else "")
 
     def as_dict(self) -> dict:
-        return {"strokes_mm": list(self.strokes_mm), "paint_time_s": self.paint_time_s, "rmse": self.rmse,
-                "ssim": self.ssim, "overpaint_fraction": self.overpaint_fraction}
+        return {"strokes_mm": list(self.strokes_mm), "time_weight": self.time_weight,
+                "paint_time_s": self.paint_time_s, "rmse": self.rmse, "ssim": self.ssim,
+                "overpaint_fraction": self.overpaint_fraction}
 
 
 @dataclass(frozen=True)
@@ -75,7 +84,8 @@ class Choice:
 
     def as_dict(self) -> dict:
         return {"quality": self.quality, "rmse_bound": self.quality * self.raster.rmse, "met": self.met,
-                "chosen": list(self.chosen.strokes_mm), "raster": self.raster.as_dict(),
+                "chosen": list(self.chosen.strokes_mm), "chosen_time_weight": self.chosen.time_weight,
+                "raster": self.raster.as_dict(),
                 "candidates": [c.as_dict() for c in self.candidates]}
 
 
@@ -88,6 +98,8 @@ def validate_auto(a: AutoSettings, profile: SprayProfile) -> None:
         raise InputError(f"--quality must be at least 1 (the raster's RMSE), not {a.quality!r}")
     if not a.counts or min(a.counts) < 2:
         raise InputError("auto schedules need at least 2 layers each")
+    if not a.time_weights or not all(math.isfinite(m) and m >= 0 for m in a.time_weights):
+        raise InputError("auto time weights must be finite multiples >= 0 of --time-weight")
     plo, phi = profile.diameter_range_mm
     if lo < plo * (1 - 1e-9) or hi > phi * (1 + 1e-9):
         raise InputError(f"--stroke-range-mm {lo:g},{hi:g} is outside spray profile '{profile.name}''s range "
@@ -111,7 +123,8 @@ def _plan_one(target: Target, profile: SprayProfile, settings: PlanSettings) -> 
     canvases = simulate(p)
     final = canvases[-1] if canvases else target.intensity * 0
     q = measure(final, target.intensity)
-    c = Candidate(tuple(settings.strokes_mm), p.paint_time_s, q.rmse, q.ssim, q.overpaint_fraction)
+    weight = settings.time_weight if settings.solver == "lsq" and settings.strategy == "layered" else 0.0
+    c = Candidate(tuple(settings.strokes_mm), p.paint_time_s, q.rmse, q.ssim, q.overpaint_fraction, weight)
     return p, c
 
 
@@ -121,14 +134,15 @@ def choose_schedule(target: Target, profile: SprayProfile, settings: PlanSetting
     validate_auto(auto, profile)
     schedules = candidate_schedules(auto.range_mm, auto.counts)
     jobs = [reference_raster(settings, auto.range_mm[0])]
-    jobs += [replace(settings, strategy="layered", strokes_mm=s) for s in schedules]
+    weights = [settings.time_weight * m for m in auto.time_weights] if settings.solver == "lsq" else [settings.time_weight]
+    jobs += [replace(settings, strategy="layered", strokes_mm=s, time_weight=w) for s in schedules for w in weights]
     results: dict[int, tuple[Plan, Candidate]] = {}
     workers = max(1, min(auto.workers, os.cpu_count() or 1, len(jobs)))
     per_plan = estimate_memory_bytes(*target.intensity.shape)
     while workers > 1 and (workers + 1) * per_plan > 0.9 * _available_bytes():
         workers -= 1  # every worker holds a whole plan, and the parent keeps the results
     if progress:
-        progress(f"planning {len(schedules)} schedules and the raster", 0.0)
+        progress(f"planning {len(jobs) - 1} schedules and the raster", 0.0)
     if workers == 1:
         for i, job in enumerate(jobs):
             results[i] = _plan_one(target, profile, job)

@@ -47,9 +47,16 @@ def choice():
                                                                            quality=1.25, workers=2))
 
 
+def test_a_higher_time_weight_paints_faster(choice):
+    _, c = choice
+    for n in (2, 3, 4):
+        times = [k.paint_time_s for k in c.candidates if len(k.strokes_mm) == n]
+        assert times == sorted(times, reverse=True) and times[-1] < 0.97 * times[0]
+
+
 def test_choice_is_the_fastest_schedule_within_the_rmse_bound(choice):
     _, c = choice
-    assert len(c.candidates) == 3 and c.met
+    assert len(c.candidates) == 9 and c.met  # 3 layer counts x 3 time weights
     bound = c.quality * c.raster.rmse
     within = [k for k in c.candidates if k.rmse <= bound]
     assert c.chosen.rmse <= bound
@@ -96,7 +103,8 @@ def test_cli_auto_writes_the_front_and_the_schedule(tmp_path, capsys):
                  "--quality", "1.3", "-q"]) == 0
     report = json.loads((out / "report.json").read_text())
     s = report["schedule"]
-    assert len(s["candidates"]) == 5 and s["chosen"] in [c["strokes_mm"] for c in s["candidates"]]
+    assert len(s["candidates"]) == 9 and s["chosen"] in [c["strokes_mm"] for c in s["candidates"]]
+    assert sorted({c["time_weight"] for c in s["candidates"]}) == pytest.approx([0.1, 0.125, 0.16])
     assert [la["diameter_mm"] for la in report["layers"]] == pytest.approx(s["chosen"])
     assert report["raster_baseline"]["paint_time_ratio"] < 1
     assert (out / "front.png").stat().st_size > 1000 and "front.png" in report["files"]
