@@ -13,6 +13,7 @@ import click
 
 from . import __version__
 from .errors import PaintcamError
+from .motion import MotionSettings
 from .planner import SOLVERS, STRATEGIES, PlanSettings
 
 __all__ = ["cli", "main"]
@@ -110,10 +111,21 @@ def cli() -> None:
                    "(docs/benchmarks.md has the trade-off).")
 @click.option("--compare-raster", is_flag=True,
               help="Also plan the raster baseline and report the paint-time ratio (doubles the work).")
+@click.option("--cell", "cell", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Robot cell TOML (docs/cells.md; samples/cells/ur10.toml, gantry.toml): the machine's "
+                   "limits, kinematics and safety. [default: a 4 x 4 m gantry, 1000 mm/s, 5000 mm/s^2, "
+                   "250,000 mm/s^3 on x and y]")
+@click.option("--valve-delay-s", type=float, default=0.0, show_default=True,
+              help="Spray valve delay in s: the commands are sent this much early, so the paint starts and "
+                   "stops where the plan says.")
+@click.option("--loop-iterations", type=int, default=MotionSettings.loop_iterations, show_default=True,
+              help="Re-timings of the motion so that the executed canvas matches the plan (0: open loop).")
+@click.option("--no-motion", is_flag=True, help="Skip the motion stage and the cell checks (no motion.npz).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
 def plan_cmd(image: Path, out_dir: Path, width_mm: float | None, px_per_mm: float, spray: str,
              strokes_mm: str, stroke_range_mm: str, quality: float, vmax_mm_s: float, strategy: str,
-             solver: str, max_passes: int, time_weight: float, compare_raster: bool, quiet: bool) -> None:
+             solver: str, max_passes: int, time_weight: float, compare_raster: bool, cell: Path | None,
+             valve_delay_s: float, loop_iterations: int, no_motion: bool, quiet: bool) -> None:
     """Plan IMAGE (PNG, JPEG or TIFF; 8/16-bit; gray, RGB or RGBA on white) into layered tool-paths.
 
     Writes to the job folder: report.json (paint time in s, quality, per-layer figures), plan.npz (paths
@@ -121,7 +133,7 @@ def plan_cmd(image: Path, out_dir: Path, width_mm: float | None, px_per_mm: floa
     intensity), preview.png (the simulated canvas), canvas_layerN.png, paths_layerN.png, layers.png
     and speed_profile.png; with --strokes-mm auto also front.png (paint time against RMSE per schedule).
     """
-    from .job import plan_job
+    from .job import MotionOptions, plan_job
 
     from .schedule import AutoSettings
 
@@ -142,7 +154,8 @@ def plan_cmd(image: Path, out_dir: Path, width_mm: float | None, px_per_mm: floa
                             solver=solver, max_passes=max_passes, time_weight=time_weight)
     with _Bar("planning", quiet) as bar:
         report = plan_job(image, out_dir, settings, spray=spray, width_mm=width_mm, px_per_mm=px_per_mm,
-                          compare_raster=compare_raster, progress=bar, auto=auto)
+                          compare_raster=compare_raster, progress=bar, auto=auto, cell=cell,
+                          motion=MotionOptions(not no_motion, valve_delay_s, loop_iterations))
     if not quiet:
         _summary(report, out_dir)
 
@@ -175,6 +188,13 @@ def _summary(report: dict, out_dir: Path) -> None:
         ratio = base["paint_time_ratio"]
         console.print(f"raster baseline: {base['paint_time_s']:,.0f} s, RMSE {base['quality']['rmse']:.4f}"
                       f"; ratio {ratio:.3f}" if ratio is not None else "raster baseline: nothing to paint")
+    ex, cell = report.get("execution"), report.get("cell")
+    if ex:
+        console.print(f"execution on {cell['name']}: {ex['time_s']:,.0f} s (instant speed changes: "
+                      f"{ex['instant_time_s']:,.0f} s) | RMSE vs plan {ex['rmse_vs_plan']:.4f} | max "
+                      f"{ex['max_speed_mm_s']:,.0f} mm/s, {ex['max_accel_mm_s2']:,.0f} mm/s^2, "
+                      f"{ex['max_jerk_mm_s3']:,.0f} mm/s^3 | reachable {100 * cell['reachable_fraction']:.1f} %, "
+                      f"{cell['findings_total']} finding(s) | compute {ex['compute_s']:.1f} s")
     for msg in report["messages"]:
         console.print(f"note: {msg}")
     console.print(f"job folder: {out_dir}")

@@ -6,9 +6,11 @@ command leaves no partial output.
 
 from __future__ import annotations
 
+import math
 import resource
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +18,7 @@ import numpy as np
 
 from .errors import InputError
 from .jobio import write_figure, write_json, write_png
+from .motion import MotionSettings
 from .planio import write_plan
 from .planner import Plan, PlanSettings, plan, reference_raster, simulate, validate_settings
 from .report import plan_report
@@ -23,7 +26,7 @@ from .schedule import AutoSettings, choose_schedule, validate_auto
 from .spray import load_profile
 from .target import load_gray, make_target
 
-__all__ = ["plan_job"]
+__all__ = ["MotionOptions", "plan_job"]
 
 Progress = Callable[[str, float], None]
 
@@ -47,17 +50,22 @@ def _peak_rss_mb() -> float:
 def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | None = None,
              spray: str = "paper-2015", width_mm: float | None = None, px_per_mm: float = 1.0,
              compare_raster: bool = False, progress: Progress | None = None,
-             auto: AutoSettings | None = None) -> dict[str, Any]:
+             auto: AutoSettings | None = None, cell: str | Path | None = None,
+             motion: MotionOptions | None = None) -> dict[str, Any]:
     """``paintcam plan``: image -> plan, simulated canvas, pictures and report in ``out_dir``.
 
     ``width_mm``: canvas width (default: one mm per image pixel); ``px_per_mm``: canvas grid density.
     ``auto``: choose the strokes (``settings.strokes_mm`` is ignored); the raster baseline comes with it.
+    ``cell``: a robot cell TOML (default: :func:`paintcam.cell.default_gantry`); ``motion``: valve delay and
+    loop options of the motion stage (None: the defaults; ``MotionOptions(enabled=False)`` skips it).
     Returns the report (also written as ``report.json``).
     """
     started = time.perf_counter()
     out = Path(out_dir)
     settings = settings or PlanSettings()
     validate_settings(settings)
+    motion = motion or MotionOptions()
+    the_cell = _load_cell(cell, motion)
     profile = load_profile(spray)
     if auto is not None:
         validate_auto(auto, profile)
@@ -104,7 +112,13 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
         sch = extra["schedule"]
         front = plots.front_figure(sch["candidates"], sch["raster"], sch["chosen"], sch["rmse_bound"],
                                    sch["chosen_time_weight"])
+    executed = None
+    if motion.enabled and the_cell is not None:
+        executed = _execute(result, the_cell, motion, part(0.88, 0.97, "motion: "))
+        report["execution"], report["cell"] = executed.figures, executed.cell_report
     files = _write_plan_folder(out, result, target.intensity, canvases)
+    if executed is not None:
+        files += _write_motion_files(out, result, executed)
     if front is not None:
         write_figure(out / "front.png", front)
         files.append("front.png")
@@ -115,6 +129,71 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
     report["peak_rss_mb"] = _peak_rss_mb()
     write_json(out / "report.json", report)
     return report
+
+
+@dataclass(frozen=True)
+class MotionOptions:
+    """The motion stage's options from the command line (times in s)."""
+
+    enabled: bool = True
+    valve_delay_s: float = 0.0
+    loop_iterations: int = MotionSettings.loop_iterations
+
+
+@dataclass(frozen=True)
+class _Executed:
+    execution: Any
+    figures: dict[str, Any]
+    cell_report: dict[str, Any]
+    cell: Any
+    reach: tuple | None
+
+
+def _load_cell(cell: str | Path | None, motion: MotionOptions):
+    from .cell import default_gantry, load_cell
+
+    if not (math.isfinite(motion.valve_delay_s) and motion.valve_delay_s >= 0):
+        raise InputError(f"--valve-delay-s must be a finite number >= 0, not {motion.valve_delay_s!r}")
+    if motion.loop_iterations < 0:
+        raise InputError(f"--loop-iterations must be >= 0, not {motion.loop_iterations}")
+    if not motion.enabled:
+        return None
+    return default_gantry() if cell is None else load_cell(cell)
+
+
+def _execute(result: Plan, cell, motion: MotionOptions, progress: Progress | None) -> _Executed:
+    """Motion (jerk-limited, loop closed) and the cell's pre-flight checks of ``result``."""
+    from .cell import check_motion, check_standoffs, reach_map
+    from .execute import execute
+
+    check_standoffs(cell, [layer.stroke.standoff_mm for layer in result.layers if len(layer.paths)])
+    ms = MotionSettings(limits=cell.limits, valve_on_delay_s=motion.valve_delay_s,
+                        valve_off_delay_s=motion.valve_delay_s, loop_iterations=motion.loop_iterations)
+    t0 = time.perf_counter()
+    ex = execute(result, ms, loop=motion.loop_iterations > 0, progress=progress)
+    figures = dict(ex.figures)
+    cell_report = check_motion(cell, ex.motion)
+    reach = None
+    painted = [layer for layer in result.layers if len(layer.paths)]
+    if cell.kind == "robot" and painted:
+        w, h = result.width_px / result.px_per_mm, result.height_px / result.px_per_mm
+        z = min(layer.stroke.standoff_mm for layer in painted)
+        reach = (*reach_map(cell, w, h, z, step_mm=max(w, h) / 40.0), z)
+    figures["compute_s"] = time.perf_counter() - t0
+    return _Executed(ex, figures, cell_report, cell, reach)
+
+
+def _write_motion_files(out: Path, result: Plan, ex: _Executed) -> list[str]:
+    from . import plots
+    from .cell import reach_figure
+    from .motionio import write_motion
+
+    files = [write_motion(out / "motion.npz", ex.execution.motion, {"cell": ex.cell.name}).name,
+             write_png(out / "executed.png", plots.to_gray8(ex.execution.canvas)).name]
+    if ex.reach is not None:
+        xs, ys, grid, z = ex.reach
+        files.append(write_figure(out / "reach.png", reach_figure(xs, ys, grid, z, ex.cell.name)).name)
+    return files
 
 
 def _baseline(result: Plan, raster: Plan, target: np.ndarray) -> dict[str, Any]:

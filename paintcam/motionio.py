@@ -1,0 +1,81 @@
+"""The trajectory file, ``motion.npz``: what the code emitters (RAPID, KRL, URScript, G-code) read.
+
+docs/motion.md has the format. Per layer K (1-based, the plan's numbering), canvas frame, mm, s:
+
+``layerK_move_xyz_mm``    float64 (n, 3): the end point of every move, in order (z = standoff)
+``layerK_move_speed_mm_s`` float64 (n,): the programmed speed of the move ending there (its mean speed on
+                          the executed trajectory; the first move's is 0)
+``layerK_move_kind``      int8 (n,): 0 paint, 1 link (spray off between paths), 2 approach, 3 retract, 4 travel
+``layerK_move_spray``     bool (n,): the spray *command* from this point on (valve delays compensated: the
+                          command leads the paint by the delay)
+``layerK_move_t_s``       float64 (n,): when the trajectory passes there (layer time)
+``layerK_phase``          float64 (p, 6): the exact trajectory along the route's arc length, constant-jerk
+                          phases ``t0_s, duration_s, s0_mm, v0_mm_s, a0_mm_s2, jerk_mm_s3``
+``layerK_route_s_mm``, ``layerK_route_xyz_mm``: the route polyline, to map arc length to position
+``layerK_spray_on_s``     float64 (k, 2): when the paint itself is on (layer time)
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .jobio import write_npz
+from .motion import KIND_NAMES, LayerMotion, Motion, _phase_state
+
+__all__ = ["FORMAT", "moves", "write_motion"]
+
+FORMAT = "paintcam-motion/1"
+
+
+def moves(lm: LayerMotion, on_delay_s: float, off_delay_s: float) -> dict[str, np.ndarray]:
+    """The layer's moves: the route's vertices plus one point at every spray command (compensated)."""
+    from .motion import _time_at
+
+    t_v = _time_at(lm, lm.s_mm)
+    on = lm.spray_on_s
+    cmd_t = np.concatenate([on[:, 0] - on_delay_s, on[:, 1] - off_delay_s]) if len(on) else np.zeros(0)
+    cmd_state = np.concatenate([np.ones(len(on), bool), np.zeros(len(on), bool)])
+    cmd_t = np.clip(cmd_t, 0.0, lm.time_s)
+    s_cmd, _, _, _ = _phase_state(lm, cmd_t)
+    # merge: vertices and command points by time (a command at a vertex comes after it)
+    t_all = np.concatenate([t_v, cmd_t])
+    is_cmd = np.concatenate([np.zeros(len(t_v), bool), np.ones(len(cmd_t), bool)])
+    order = np.lexsort((is_cmd, t_all))
+    s_all = np.concatenate([lm.s_mm, s_cmd])[order]
+    t_all = t_all[order]
+    xyz = np.column_stack([np.interp(s_all, lm.s_mm, lm.xyz_mm[:, c]) for c in range(3)])
+    # kind of the segment each point ends: the vertex's own; a command point's is its segment's
+    seg = np.clip(np.searchsorted(lm.s_mm, s_all, side="left"), 0, len(lm.s_mm) - 1)
+    kind = lm.kind[seg]
+    state = np.zeros(len(t_all), bool)
+    cmd_sorted = is_cmd[order]
+    st = np.concatenate([np.zeros(len(t_v), bool), cmd_state])[order]
+    # the command in force after each point: the last command at or before it
+    last = np.maximum.accumulate(np.where(cmd_sorted, np.arange(len(t_all)), -1))
+    state = np.where(last >= 0, st[np.maximum(last, 0)], False)
+    dt = np.diff(t_all)
+    dsv = np.diff(s_all)
+    speed = np.concatenate([[0.0], np.divide(dsv, dt, out=np.zeros_like(dsv), where=dt > 1e-12)])
+    return {"xyz_mm": xyz, "speed_mm_s": speed, "kind": kind.astype(np.int8), "spray": state, "t_s": t_all}
+
+
+def write_motion(path: str | Path, motion: Motion, meta: dict) -> Path:
+    s = motion.settings
+    arrays: dict[str, np.ndarray] = {
+        "format": np.array(FORMAT),
+        "meta": np.array(json.dumps({**meta, "kinds": list(KIND_NAMES), "valve_on_delay_s": s.valve_on_delay_s,
+                                     "valve_off_delay_s": s.valve_off_delay_s, "time_s": motion.time_s})),
+    }
+    for route, lm in zip(motion.routes, motion.layers):
+        k = route.layer_index + 1
+        mv = moves(lm, s.valve_on_delay_s, s.valve_off_delay_s)
+        for name, value in mv.items():
+            arrays[f"layer{k}_move_{name}"] = value
+        arrays[f"layer{k}_phase"] = np.column_stack([lm.t0_s, lm.dur_s, lm.s0_mm, lm.v0_mm_s, lm.a0_mm_s2, lm.j_mm_s3])
+        arrays[f"layer{k}_route_s_mm"] = lm.s_mm
+        arrays[f"layer{k}_route_xyz_mm"] = lm.xyz_mm
+        arrays[f"layer{k}_spray_on_s"] = lm.spray_on_s
+    return write_npz(path, arrays)

@@ -1,0 +1,201 @@
+"""Motion stage, loop and robot cells: continuity at joins, limits on the samples, IK, bad cells."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from paintcam import motion as M
+from paintcam.cli import main
+from paintcam.execute import execute
+from paintcam.paths import Toolpath
+from paintcam.planner import Layer, Plan, PlanSettings
+from paintcam.spray import Stroke
+
+ROOT = Path(__file__).resolve().parent.parent
+UR10 = ROOT / "samples" / "cells" / "ur10.toml"
+
+
+def _plan(rng: np.random.Generator, n_lines: int = 3, length: int = 60) -> Plan:
+    """Serpentine lines 4 mm apart, points 1 mm apart, speeds 20-600 mm/s at random, one single-point burst."""
+    paths = []
+    for k in range(n_lines):
+        x = np.arange(5.0, 5.0 + length)
+        paths.append(np.column_stack([x if k % 2 == 0 else x[::-1], np.full(length, 10.0 + 4 * k)]))
+    paths.append(np.array([[40.0, 30.0]]))
+    ring = np.column_stack([50 + 6 * np.cos(np.linspace(0, 2 * np.pi, 40, endpoint=False)),
+                            20 + 6 * np.sin(np.linspace(0, 2 * np.pi, 40, endpoint=False))])
+    paths.append(ring)
+    tp = Toolpath.from_paths(paths, [False] * (n_lines + 1) + [True])
+    ds = tp.step_lengths()
+    speed = rng.uniform(20.0, 600.0, len(tp))
+    dwell = np.where(ds > 0, ds / speed, 0.05)
+    stroke = Stroke(sigma_mm=2.0, peak_rate_per_s=0.3, truncation_sigma=2.0, standoff_mm=20.0)
+    layer = Layer(stroke, tp, dwell, 1, 3.0, 0.01)
+    return Plan(80, 50, 1.0, (layer,), PlanSettings(strokes_mm=(8.0,)), "test")
+
+
+LIMITS = [
+    M.Limits(),  # the default gantry, per-axis
+    M.Limits((800.0,) * 3, (2000.0,) * 3, (20000.0,) * 3, isotropic=True),  # a robot's TCP
+]
+
+
+@pytest.mark.parametrize("limits", LIMITS, ids=["gantry", "robot"])
+def test_trajectory_is_continuous_and_within_limits(rng, limits):
+    plan = _plan(rng)
+    mo = M.plan_motion(plan, M.MotionSettings(limits=limits))
+    (lm,), (route,) = mo.layers, mo.routes
+    # continuity at every join between phases: position, speed and acceleration
+    end_t = lm.dur_s
+    s1 = lm.s0_mm + end_t * (lm.v0_mm_s + end_t * (lm.a0_mm_s2 / 2 + end_t * lm.j_mm_s3 / 6))
+    v1 = lm.v0_mm_s + end_t * (lm.a0_mm_s2 + end_t * lm.j_mm_s3 / 2)
+    a1 = lm.a0_mm_s2 + end_t * lm.j_mm_s3
+    assert np.max(np.abs(s1[:-1] - lm.s0_mm[1:])) < 1e-6
+    assert np.max(np.abs(v1[:-1] - lm.v0_mm_s[1:])) < 1e-6
+    assert np.max(np.abs(a1[:-1] - lm.a0_mm_s2[1:])) < 1e-3
+    assert abs(s1[-1] - lm.s_mm[-1]) < 1e-6 and abs(v1[-1]) < 1e-6 and lm.v0_mm_s[0] == 0
+    # the samples never exceed the segment's limit (the plan's speed on painting segments) nor a and j
+    smp = M.sample(lm, 0.001)
+    seg = np.clip(np.searchsorted(lm.s_mm, smp.s_mm, side="right") - 1, 0, len(lm.s_mm) - 2)
+    at_vertex = np.isclose(smp.s_mm, lm.s_mm[seg])  # a vertex belongs to both of its segments
+    allowed = np.where(at_vertex, np.maximum(lm.speed_limit_mm_s[seg], lm.speed_limit_mm_s[seg - 1]),
+                       lm.speed_limit_mm_s[seg])
+    assert np.all(smp.speed_mm_s <= allowed * (1 + 1e-6) + 1e-6)
+    assert np.all(smp.speed_mm_s >= -1e-9)
+    d = np.diff(lm.xyz_mm, axis=0)
+    _, a_dir, j_dir = limits.along(d / np.linalg.norm(d, axis=1)[:, None])
+    assert np.all(np.abs(smp.accel_mm_s2) <= a_dir.max() * (1 + 1e-9))
+    assert np.all(np.abs(smp.jerk_mm_s3) <= j_dir.max() * (1 + 1e-9))
+    # never faster than the plan: every point gets at least its planned dwell
+    got = M.executed_dwell(lm, route)
+    want = plan.layers[0].dwell_s
+    assert np.all(got >= want * (1 - 1e-7))
+    assert got.sum() > want.sum()  # and the limits cost some: accounted, not hidden
+    # the burst is a stop: the speed there is 0 for its whole dwell
+    kb = np.flatnonzero(lm.burst_s > 0)
+    assert len(kb) == 1 and lm.burst_s[kb[0]] == pytest.approx(0.05)
+
+
+def test_valve_delay_is_compensated(rng):
+    from paintcam.motionio import moves
+
+    plan = _plan(rng)
+    delay = 0.04
+    mo = M.plan_motion(plan, M.MotionSettings(valve_on_delay_s=delay, valve_off_delay_s=delay))
+    lm = mo.layers[0]
+    mv = moves(lm, delay, delay)
+    switch_on = np.flatnonzero(np.diff(mv["spray"].astype(int)) == 1) + 1
+    # each spray-on command is sent exactly `delay` before the paint starts
+    assert len(switch_on) == len(lm.spray_on_s)
+    assert np.allclose(lm.spray_on_s[:, 0] - mv["t_s"][switch_on], delay, atol=1e-9)
+    assert np.all(mv["speed_mm_s"] <= 1000 * np.sqrt(2) + 1e-6)
+
+
+def test_closing_the_loop_matches_the_planned_canvas(rng):
+    plan = _plan(rng)
+    ex = execute(plan, M.MotionSettings(loop_iterations=3))
+    f = ex.figures
+    peak = float(np.max(ex.canvas))
+    assert f["rmse_vs_plan_open_loop"] > 0.05 * peak  # the limits slow the gun down: over-paint
+    assert f["rmse_vs_plan"] < f["rmse_vs_plan_open_loop"] / 3
+    assert f["time_s"] > f["instant_time_s"]
+
+
+def test_ik_is_exact_on_reachable_points_and_reports_unreachable_ones(rng):
+    from dataclasses import replace
+
+    from paintcam.cell import _ik, _Kinematics, check_motion, load_cell
+
+    cell = load_cell(UR10)
+    kin = _Kinematics.of(cell)
+    for xyz in ([800.0, 600.0, 20.0], [200.0, 300.0, 65.0], [1500.0, 1100.0, 20.0]):
+        q, pos, ax, _ = _ik(kin, np.array(xyz), None)
+        m = kin.fk(q)
+        got = np.asarray(kin.base.act(m).translation) * 1000.0
+        assert np.linalg.norm(got - xyz) < 0.1 and pos < 0.1 and ax < 0.1
+        assert np.dot(kin.base.rotation @ m.rotation[:, 2], [0, 0, -1]) > np.cos(np.radians(0.1))
+    # a path that runs 3 m away from the base: every checked point there is reported, with its coordinates
+    plan = _plan(rng)
+    far = replace(plan.layers[0], paths=plan.layers[0].paths.scaled(1.0, 0.0))
+    tp = far.paths
+    shifted = Toolpath(tp.xy + np.where(np.arange(len(tp))[:, None] < 60, [3000.0, 0.0], [0.0, 0.0]), tp.offsets,
+                       tp.closed)
+    plan2 = replace(plan, layers=(replace(far, paths=shifted),))
+    mo = M.plan_motion(plan2, M.MotionSettings(limits=cell.limits))
+    rep = check_motion(cell, mo)
+    bad = [f for f in rep["findings"] if f["kind"] == "unreachable"]
+    assert bad and all(f["layer"] == 1 and f["path"] == 1 and 0 <= f["point"] < 60 for f in bad)
+    assert all(f["xyz_mm"][0] >= 3000.0 for f in bad)
+    assert rep["counts"]["unreachable"] == len(bad)
+    assert 0.0 < rep["reachable_fraction"] < 1.0
+
+
+@pytest.fixture
+def picture(tmp_path: Path) -> Path:
+    import cv2
+
+    g = np.full((40, 50), 230, np.uint8)
+    cv2.circle(g, (25, 20), 12, 60, -1)
+    f = tmp_path / "pic.png"
+    cv2.imwrite(str(f), g)
+    return f
+
+
+def _cell(tmp_path: Path, text: str) -> Path:
+    f = tmp_path / "cell.toml"
+    f.write_text(text)
+    return f
+
+
+GOOD_ROBOT = UR10.read_text()
+BAD_CELLS = [
+    ("missing-robot", GOOD_ROBOT.replace('urdf = "example-robot-data:ur10"', '# no urdf'), "no robot"),
+    ("missing-urdf-file", GOOD_ROBOT.replace('"example-robot-data:ur10"', '"nowhere/ur.urdf"'), "no such file"),
+    ("unknown-robot", GOOD_ROBOT.replace("ur10\"", "abb9000\""), "unknown robot"),
+    ("wall-behind", GOOD_ROBOT.replace("xyz_mm = [800, 500, 600]", "xyz_mm = [800, 500, -300]"),
+     "the wall is behind the robot"),
+    ("zero-speed", GOOD_ROBOT.replace("speed_mm_s = 1000", "speed_mm_s = 0"), "'limits.speed_mm_s' must be positive"),
+    ("negative-jerk", GOOD_ROBOT.replace("jerk_mm_s3 = 25000", "jerk_mm_s3 = -1"), "'limits.jerk_mm_s3' must be positive"),
+    ("standoff-below-minimum", GOOD_ROBOT.replace("min_standoff_mm = 15", "min_standoff_mm = 50"),
+     "below the safety minimum standoff 50 mm"),
+    ("unknown-key", GOOD_ROBOT + "\n[extra]\nfoo = 1\n", "unknown key(s) extra"),
+    ("gantry-zero-accel", (ROOT / "samples" / "cells" / "gantry.toml").read_text().replace("[5000, 5000, 3000]",
+                                                                                          "[5000, 0, 3000]"),
+     "'axes.accel_mm_s2' must be positive"),
+]
+
+
+@pytest.mark.parametrize("text, words", [b[1:] for b in BAD_CELLS], ids=[b[0] for b in BAD_CELLS])
+def test_bad_cells_give_one_line_and_no_output(tmp_path, picture, capsys, text, words):
+    out = tmp_path / "job"
+    code = main(["plan", str(picture), "-o", str(out), "--strokes-mm", "16,9", "--cell", str(_cell(tmp_path, text)),
+                 "-q"])
+    err = capsys.readouterr().err
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("paintcam: error: cell ") and words in lines[0], err
+    assert not out.exists()
+
+
+def test_plan_with_a_cell_writes_motion_and_reports_execution(tmp_path, picture, capsys):
+    out = tmp_path / "job"
+    code = main(["plan", str(picture), "-o", str(out), "--strokes-mm", "16,9", "--cell", str(UR10),
+                 "--valve-delay-s", "0.02", "--loop-iterations", "2", "-q"])
+    assert code == 0
+    report = json.loads((out / "report.json").read_text())
+    ex, cell = report["execution"], report["cell"]
+    assert {"time_s", "rmse_vs_plan", "max_speed_mm_s", "max_accel_mm_s2", "max_jerk_mm_s3", "compute_s"} <= set(ex)
+    assert ex["max_speed_mm_s"] <= 1000 + 1e-6 and ex["max_accel_mm_s2"] <= 2500 + 1e-6
+    assert ex["max_jerk_mm_s3"] <= 25000 + 1e-6 and ex["time_s"] > report["paint_time_s"]
+    assert cell["name"] == "ur10-wall" and cell["reachable_fraction"] == 1.0 and cell["findings"] == []
+    z = np.load(out / "motion.npz")
+    assert str(z["format"]) == "paintcam-motion/1"
+    for k in (1, 2):
+        xyz, spray, kind = z[f"layer{k}_move_xyz_mm"], z[f"layer{k}_move_spray"], z[f"layer{k}_move_kind"]
+        assert xyz.shape[1] == 3 and len(spray) == len(kind) == len(xyz)
+        assert not spray[-1] and set(np.unique(kind)) <= {0, 1, 2, 3, 4}
+    assert {"reach.png", "executed.png", "motion.npz"} <= set(report["files"])
