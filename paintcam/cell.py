@@ -357,7 +357,8 @@ def _inside(xyz, box) -> bool:
 
 def check_motion(cell: Cell, motion: Motion, max_findings: int = 200) -> dict[str, Any]:
     """Check every painting vertex of ``motion`` (robots: one every ``check_mm`` along each path, its ends
-    always) against ``cell``. Returns ``{name, kind, reachable_fraction, checked, findings[]}``."""
+    always) and every approach, retract and travel vertex against ``cell``. Returns ``{name, kind,
+    reachable_fraction, checked_points, counts, findings[]}``; a route-only vertex has path 0, point -1."""
     findings: list[Finding] = []
     counts = {"unreachable": 0, "joint_limit": 0, "singularity": 0, "joint_speed": 0, "envelope": 0,
               "travel": 0}
@@ -377,12 +378,14 @@ def check_motion(cell: Cell, motion: Motion, max_findings: int = 200) -> dict[st
             lasts = np.concatenate([firsts[1:], [True]])
             keep = firsts | lasts | np.concatenate([[True], np.diff(sel) != 0])
             pts = pts[keep]
+        # and the route's own vertices (approach, retract, travel): a machine must reach those too
+        pts = np.union1d(pts, np.flatnonzero(lm.point < 0))
         times = _vertex_times(lm, pts)
         q_prev, t_prev, path_prev = None, None, -1
         for v, t in zip(pts.tolist(), times.tolist()):
             xyz = verts[v]
             point = int(lm.point[v])
-            path = int(path_of[point])
+            path = int(path_of[point]) if point >= 0 else -1
             checked += 1
             where = (layer_no, path + 1, point, (float(xyz[0]), float(xyz[1]), float(xyz[2])))
 

@@ -70,9 +70,15 @@ def _window_matrices(route: Route):
 def _figures(plan: Plan, motion: Motion, dt_s: float) -> dict[str, Any]:
     """Maxima measured on the sampled trajectory (4 ms by default) and the time split."""
     vmax = amax = jmax = cmax = 0.0
+    axis = np.zeros((3, 3))  # rows: speed, acceleration, jerk; columns x, y, z
     paint_s = 0.0
     for lm in motion.layers:
         smp = sample(lm, dt_s)
+        d = np.diff(lm.xyz_mm, axis=0)
+        u = np.abs(d / np.linalg.norm(d, axis=1)[:, None])
+        seg = np.clip(np.searchsorted(lm.s_mm, smp.s_mm, side="right") - 1, 0, len(u) - 1)
+        for row, values in enumerate((smp.speed_mm_s, smp.accel_mm_s2, smp.jerk_mm_s3)):
+            axis[row] = np.maximum(axis[row], np.max(np.abs(values)[:, None] * u[seg], axis=0))
         vmax = max(vmax, float(np.max(np.abs(smp.speed_mm_s))))
         amax = max(amax, float(np.max(np.abs(smp.accel_mm_s2))))
         jmax = max(jmax, float(np.max(np.abs(smp.jerk_mm_s3)))) if len(lm.j_mm_s3) else jmax
@@ -80,7 +86,8 @@ def _figures(plan: Plan, motion: Motion, dt_s: float) -> dict[str, Any]:
         cmax = max(cmax, _centripetal(lm))
     return {"time_s": motion.time_s, "spray_time_s": paint_s, "off_time_s": motion.time_s - paint_s,
             "max_speed_mm_s": vmax, "max_accel_mm_s2": amax, "max_jerk_mm_s3": jmax,
-            "max_centripetal_mm_s2": cmax}
+            "max_centripetal_mm_s2": cmax, "max_axis_speed_mm_s": axis[0].tolist(),
+            "max_axis_accel_mm_s2": axis[1].tolist(), "max_axis_jerk_mm_s3": axis[2].tolist()}
 
 
 def _centripetal(lm: LayerMotion) -> float:
@@ -141,7 +148,14 @@ def execute(plan: Plan, settings: MotionSettings = MotionSettings(), loop: bool 
         cuts = np.cumsum(sizes)[:-1]
         excess = [executed_dwell(lm, r) - (d @ q + b @ bb)
                   for lm, r, (d, b, _, _), q, bb in zip(motions, routes, mats, *_split(x, cuts))]
-        scale = np.maximum(x, 1e-6)  # optimise in relative units: paces span four decades
+        # Jacobi scaling: a window's column is about the sum of its points' columns (they overlap), so its
+        # norm is about sum_i D_ij |a_i|; |a_i| = 1 / column_scale_i of the deposit operator
+        norms = []
+        ones = np.ones(plan.shape, dtype=np.float32)
+        for op, (d, b, _, _) in zip(ops, mats):
+            col = 1.0 / op.column_scale(ones)
+            norms += [d.T @ col, b.T @ col]
+        scale = 1.0 / np.maximum(np.concatenate(norms), 1e-12)
         for it in range(settings.loop_iterations):
             if progress:
                 progress(f"closing the loop, iteration {it + 1}", it / settings.loop_iterations)

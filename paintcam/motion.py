@@ -98,8 +98,8 @@ class MotionSettings:
     valve_on_delay_s: float = 0.0    # the paint starts this long after the spray-on command
     valve_off_delay_s: float = 0.0   # and stops this long after the spray-off command
     clearance_mm: float = 50.0       # approach from / retract to this far above a layer's standoff
-    loop_iterations: int = 4         # closing the loop: re-timings of the route ...
-    loop_maxiter: int = 40           # ... each with this many L-BFGS-B iterations
+    loop_iterations: int = 6         # closing the loop: re-timings of the route ...
+    loop_maxiter: int = 20           # ... each with this many L-BFGS-B iterations
 
     def check(self) -> None:
         validate_limits(self.limits)

@@ -1,0 +1,113 @@
+"""Stations: a wall wider than the robot's reach, split into overlapping stations with blended seams.
+
+A robot on a rail (or a lift) paints the wall from several stations side by side. Station k covers
+``[x0_k, x1_k)`` mm of the canvas; neighbours overlap by ``overlap_mm``. Deposition is linear, so the
+target is split, not the canvas: the stations are planned left to right, each on what is still missing on
+its strip, faded out by a smoothstep across its overlap with the next (:func:`plan_stations`). Each station
+gets its own plan (its own program), in its own frame (x shifted by ``x0_k``); their canvases add up to the
+wall's. The seam is spread over the whole overlap, and no stroke stops at a hard edge.
+(:func:`blend_weights` gives the fixed partition of unity of the same ramps, for a plan split up front.)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+from .planner import Plan, PlanSettings, plan, simulate
+from .spray import SprayProfile
+from .target import Target
+
+__all__ = ["Station", "blend_weights", "plan_stations", "split_stations", "stitch"]
+
+
+@dataclass(frozen=True)
+class Station:
+    """One station: its strip of the canvas (mm, canvas frame) and its plan (in the station's own frame, whose
+    origin is at ``x0_mm`` on the wall)."""
+
+    x0_mm: float
+    x1_mm: float
+    plan: Plan
+
+
+def split_stations(width_mm: float, reach_mm: float, overlap_mm: float) -> list[tuple[float, float]]:
+    """The fewest strips at most ``reach_mm`` wide that cover ``width_mm`` with ``overlap_mm`` of overlap,
+    spread evenly."""
+    if not (reach_mm > 0 and 0 <= overlap_mm < reach_mm and width_mm > 0):
+        raise InputError(f"stations: need 0 <= overlap ({overlap_mm:g} mm) < reach ({reach_mm:g} mm) and a "
+                         f"positive wall width ({width_mm:g} mm)")
+    if width_mm <= reach_mm:
+        return [(0.0, width_mm)]
+    n = math.ceil((width_mm - overlap_mm) / (reach_mm - overlap_mm))
+    strip = (width_mm + (n - 1) * overlap_mm) / n
+    return [(k * (strip - overlap_mm), k * (strip - overlap_mm) + strip) for k in range(n)]
+
+
+def blend_weights(x_mm: np.ndarray, strips: list[tuple[float, float]]) -> np.ndarray:
+    """Weights (stations, len(x)) that add up to 1: smoothstep ramps across every overlap."""
+    w = np.zeros((len(strips), len(x_mm)))
+    for k, (a, b) in enumerate(strips):
+        up = np.ones(len(x_mm))
+        if k > 0:
+            lo, hi = a, strips[k - 1][1]
+            up = _smooth((x_mm - lo) / (hi - lo))
+        down = np.ones(len(x_mm))
+        if k < len(strips) - 1:
+            lo, hi = strips[k + 1][0], b
+            down = 1.0 - _smooth((x_mm - lo) / (hi - lo))
+        w[k] = np.where((x_mm >= a) & (x_mm < b), up * down, 0.0)
+    return w / np.maximum(w.sum(axis=0), 1e-12)
+
+
+def _smooth(u: np.ndarray) -> np.ndarray:
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def plan_stations(target: Target, profile: SprayProfile, settings: PlanSettings, reach_mm: float,
+                  overlap_mm: float) -> list[Station]:
+    """One plan per station, left to right. Station k plans what is still missing on its strip,
+    ``max(T - canvas so far, 0)``, faded out by a smoothstep across its overlap with station k + 1: so it
+    fills what the previous stations left below target in their overlap (the solver leaves out intensities
+    below its tolerance, and the fade tails are such), and leaves the far part of its own overlap to the
+    next."""
+    ppm = target.px_per_mm
+    h, w = target.intensity.shape
+    strips = split_stations(w / ppm, reach_mm, overlap_mm)
+    x = (np.arange(w) + 0.5) / ppm
+    out: list[Station] = []
+    canvas = np.zeros((h, w), dtype=np.float32)
+    for k, (a, b) in enumerate(strips):
+        fade = np.ones(w)
+        if k < len(strips) - 1:
+            lo = strips[k + 1][0]
+            fade = 1.0 - _smooth((x - lo) / (b - lo))
+        i0, i1 = int(math.floor(a * ppm)), int(math.ceil(b * ppm))
+        residual = np.maximum(target.intensity - canvas, 0.0) * fade[None, :]
+        sub = Target(residual[:, i0:i1].astype(np.float32), ppm)
+        out.append(Station(i0 / ppm, i1 / ppm, plan(sub, profile, settings)))
+        canvas = stitch(out, (h, w), ppm)
+    return out
+
+
+def stitch(stations: list[Station], shape: tuple[int, int], px_per_mm: float) -> np.ndarray:
+    """The wall's canvas: every station's plan simulated on the whole wall at its place (strokes near a
+    strip's edge spill onto the neighbour's strip, as on the real wall), clamped at 1."""
+    from dataclasses import replace
+
+    from .paths import Toolpath
+
+    layers = []
+    for st in stations:
+        for la in st.plan.layers:
+            tp = la.paths
+            layers.append(replace(la, paths=Toolpath(tp.xy + np.array([st.x0_mm, 0.0]), tp.offsets, tp.closed)))
+    if not stations:
+        return np.zeros(shape, dtype=np.float32)
+    p0 = stations[0].plan
+    wall = Plan(shape[1], shape[0], px_per_mm, tuple(layers), p0.settings, p0.spray_name)
+    return simulate(wall)[-1] if layers else np.zeros(shape, dtype=np.float32)
