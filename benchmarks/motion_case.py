@@ -25,15 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
+from paintcam.canvas import quality
+from paintcam.cell import check_motion, default_gantry, load_cell, reach_figure, reach_map
+from paintcam.execute import execute
+from paintcam.jobio import write_figure
+from paintcam.motion import MotionSettings
+from paintcam.planio import read_plan
+from paintcam.planner import simulate
+from paintcam.target import load_gray, make_target
+
 ROOT = Path(__file__).resolve().parent.parent
-from paintcam.canvas import quality  # noqa: E402
-from paintcam.cell import check_motion, default_gantry, load_cell, reach_figure, reach_map  # noqa: E402
-from paintcam.execute import execute  # noqa: E402
-from paintcam.jobio import write_figure  # noqa: E402
-from paintcam.motion import MotionSettings  # noqa: E402
-from paintcam.planio import read_plan  # noqa: E402
-from paintcam.planner import simulate  # noqa: E402
-from paintcam.target import load_gray, make_target  # noqa: E402
 
 
 def main() -> None:

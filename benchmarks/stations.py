@@ -18,13 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
+from paintcam import plots
+from paintcam.jobio import write_png
+from paintcam.planner import PlanSettings, plan, simulate
+from paintcam.spray import load_profile
+from paintcam.stations import plan_stations, stitch
+from paintcam.target import load_gray, make_target
+
 ROOT = Path(__file__).resolve().parent.parent
-from paintcam import plots  # noqa: E402
-from paintcam.jobio import write_png  # noqa: E402
-from paintcam.planner import PlanSettings, plan, simulate  # noqa: E402
-from paintcam.spray import load_profile  # noqa: E402
-from paintcam.stations import plan_stations, stitch  # noqa: E402
-from paintcam.target import load_gray, make_target  # noqa: E402
 
 
 def main() -> None:

@@ -17,7 +17,7 @@ import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -203,8 +203,8 @@ def load_cell(path: str | Path) -> Cell:
         values[key] = _num(where, f"limits.{key}", lim[key], positive=True)
     centripetal = _num(where, "limits.centripetal_mm_s2", lim["centripetal_mm_s2"], positive=True) \
         if "centripetal_mm_s2" in lim else None
-    limits = Limits(*((values[k],) * 3 for k in ("speed_mm_s", "accel_mm_s2", "jerk_mm_s3")), isotropic=True,
-                    centripetal_mm_s2=centripetal)
+    limits = Limits((values["speed_mm_s"],) * 3, (values["accel_mm_s2"],) * 3, (values["jerk_mm_s3"],) * 3,
+                    isotropic=True, centripetal_mm_s2=centripetal)
     qd = robot.get("joint_speed_deg_s")
     qd_t = _num(where, "robot.joint_speed_deg_s", qd, positive=True) if qd is not None else None
     cell = Cell(name, "robot", limits, min_standoff, envelope, urdf=urdf,
@@ -229,7 +229,7 @@ def check_standoffs(cell: Cell, standoffs_mm: list[float]) -> None:
 class _Kinematics:
     """Pinocchio model of a robot cell, its TCP frame, and a 5-DOF damped least-squares IK."""
 
-    _cache: dict[tuple, _Kinematics] = {}
+    _cache: ClassVar[dict[tuple, _Kinematics]] = {}
 
     def __init__(self, cell: Cell):
         import pinocchio as pin
@@ -389,7 +389,7 @@ def check_motion(cell: Cell, motion: Motion, max_findings: int = 200) -> dict[st
             checked += 1
             where = (layer_no, path + 1, point, (float(xyz[0]), float(xyz[1]), float(xyz[2])))
 
-            def add(kind: str, detail: str) -> None:
+            def add(kind: str, detail: str, where: tuple = where) -> None:
                 counts[kind] += 1
                 if len(findings) < max_findings:
                     findings.append(Finding(kind, where[0], where[1], where[2], where[3], detail))

@@ -23,8 +23,19 @@ from typing import Any
 import numpy as np
 
 from .canvas import mm_to_px
-from .motion import (KIND_NAMES, PAINT, LayerMotion, Motion, MotionSettings, Route, executed_canvas, executed_dwell,
-                     layer_route, sample, time_route)
+from .motion import (
+    KIND_NAMES,
+    PAINT,
+    LayerMotion,
+    Motion,
+    MotionSettings,
+    Route,
+    executed_canvas,
+    executed_dwell,
+    layer_route,
+    sample,
+    time_route,
+)
 from .planner import Plan, simulate
 from .spray import stroke_kernel
 from .timing import DepositOperator
@@ -92,7 +103,7 @@ def _figures(plan: Plan, motion: Motion, dt_s: float) -> dict[str, Any]:
 
 def _centripetal(lm: LayerMotion) -> float:
     """The largest ``v^2 / R`` at a corner (R: the corner's blend radius, as in the motion's limit)."""
-    from .motion import _corner_limit, _time_at, _phase_state
+    from .motion import _corner_limit, _phase_state, _time_at
 
     if len(lm.xyz_mm) < 3:
         return 0.0

@@ -126,6 +126,8 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
         progress("done", 1.0)
     report["files"] = sorted(files)
     report["compute_s"] = time.perf_counter() - started
+    # the planning alone, without the motion stage (issue 3's bar is on this)
+    report["plan_compute_s"] = report["compute_s"] - (executed.figures["compute_s"] if executed is not None else 0.0)
     report["peak_rss_mb"] = _peak_rss_mb()
     write_json(out / "report.json", report)
     return report

@@ -37,8 +37,18 @@ from .errors import InputError
 from .planner import Layer, Plan
 from .spray import stroke_kernel
 
-__all__ = ["KIND_NAMES", "Limits", "LayerMotion", "Motion", "MotionSettings", "plan_motion", "executed_dwell",
-           "executed_canvas", "sample", "validate_limits"]
+__all__ = [
+    "KIND_NAMES",
+    "LayerMotion",
+    "Limits",
+    "Motion",
+    "MotionSettings",
+    "executed_canvas",
+    "executed_dwell",
+    "plan_motion",
+    "sample",
+    "validate_limits",
+]
 
 # segment kinds (the kind of a move is the kind of the segment that ends at its point)
 PAINT, LINK, APPROACH, RETRACT, TRAVEL = 0, 1, 2, 3, 4
@@ -258,14 +268,12 @@ def _corner_limit(verts: np.ndarray, centripetal: float) -> np.ndarray:
 def _windows(s: np.ndarray, kinds: np.ndarray, cut_vertex: np.ndarray, window_mm: float) -> np.ndarray:
     """Indices of the knot vertices: the route ends, every cut vertex, both ends of every spray-off segment,
     and painting windows at most ``window_mm`` long."""
-    m = len(s)
     cut = cut_vertex.copy()
     cut[0] = cut[-1] = True
     off = kinds != PAINT
     cut[:-1] |= off
     cut[1:] |= off
     knots = [0]
-    last = 0.0
     # walk the cuts; between cuts, add knots every window_mm (vectorised per run)
     cuts = np.flatnonzero(cut)
     for a, b in zip(cuts[:-1], cuts[1:]):
@@ -275,7 +283,6 @@ def _windows(s: np.ndarray, kinds: np.ndarray, cut_vertex: np.ndarray, window_mm
             inner = np.unique(inner[(inner > a) & (inner < b)])
             knots.extend(inner.tolist())
         knots.append(int(b))
-    del last, m
     return np.asarray(knots, dtype=np.int64)
 
 
@@ -292,12 +299,10 @@ def _knot_speeds(lengths, cruise, amax, jmax, knot_limit) -> np.ndarray:
     al, jl = amax.tolist(), jmax.tolist()
     for k in range(w - 1, -1, -1):
         r = reachable_speed(bl[k + 1], ll[k], al[k], jl[k])
-        if bl[k] > r:
-            bl[k] = r
+        bl[k] = min(bl[k], r)
     for k in range(w):
         r = reachable_speed(bl[k], ll[k], al[k], jl[k])
-        if bl[k + 1] > r:
-            bl[k + 1] = r
+        bl[k + 1] = min(bl[k + 1], r)
     return np.asarray(bl)
 
 
@@ -465,19 +470,14 @@ def _phase_state(lm: LayerMotion, t: np.ndarray):
     return s, v + tau * (a + tau * j / 2.0), a + tau * j, j
 
 
-def _time_at(lm: LayerMotion, s: np.ndarray, after_burst: bool = False) -> np.ndarray:
-    """The first time the trajectory reaches arc length ``s`` (or leaves it, with ``after_burst``)."""
+def _time_at(lm: LayerMotion, s: np.ndarray) -> np.ndarray:
+    """The first time the trajectory reaches arc length ``s`` (at a burst: its arrival)."""
     s = np.asarray(s, dtype=np.float64)
     if len(s) == 0:
         return np.zeros(0)
-    moving = lm.dur_s > 0
     send = lm.s0_mm + lm.dur_s * (lm.v0_mm_s + lm.dur_s * (lm.a0_mm_s2 / 2 + lm.dur_s * lm.j_mm_s3 / 6))
-    # phases in order; their end positions are non-decreasing
-    side = "right" if after_burst else "left"
-    k = np.clip(np.searchsorted(send, s - 1e-12, side=side), 0, len(send) - 1)
-    if after_burst:
-        k = np.clip(np.searchsorted(send, s + 1e-9, side="left"), 0, len(send) - 1)
-    del moving
+    # phases in order: their end positions do not decrease; the first phase that ends at or past s
+    k = np.clip(np.searchsorted(send, s - 1e-12, side="left"), 0, len(send) - 1)
     s0, v, a, j, dur = lm.s0_mm[k], lm.v0_mm_s[k], lm.a0_mm_s2[k], lm.j_mm_s3[k], lm.dur_s[k]
     # Newton (monotone: speed >= 0), from the linear guess
     tau = np.clip(np.where(send[k] > s0, (s - s0) / np.maximum(send[k] - s0, 1e-300) * dur, 0.0), 0.0, dur)

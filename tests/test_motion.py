@@ -198,6 +198,8 @@ def test_plan_with_a_cell_writes_motion_and_reports_execution(tmp_path, picture,
     assert ex["max_speed_mm_s"] <= 1000 + 1e-6 and ex["max_accel_mm_s2"] <= 2500 + 1e-6
     assert ex["max_jerk_mm_s3"] <= 25000 + 1e-6 and ex["time_s"] > report["paint_time_s"]
     assert cell["name"] == "ur10-wall" and cell["reachable_fraction"] == 1.0 and cell["findings"] == []
+    assert 0 < report["plan_compute_s"] < report["compute_s"]
+    assert report["plan_compute_s"] + ex["compute_s"] == pytest.approx(report["compute_s"])
     z = np.load(out / "motion.npz")
     assert str(z["format"]) == "paintcam-motion/1"
     for k in (1, 2):
