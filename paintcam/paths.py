@@ -87,21 +87,21 @@ class Toolpath:
 
     def step_lengths(self) -> np.ndarray:
         """Arc length each point stands for (n,): half the segments to its neighbours along its path."""
-        ds = np.zeros(len(self.xy))
-        for p in range(self.n_paths):
-            a, b = self.offsets[p], self.offsets[p + 1]
-            pts = self.xy[a:b]
-            if len(pts) < 2:
-                continue
-            seg = np.hypot(*np.diff(pts, axis=0).T)
-            half = np.zeros(len(pts))
-            half[:-1] += seg / 2
-            half[1:] += seg / 2
-            if self.closed[p]:
-                close = float(np.hypot(*(pts[0] - pts[-1])))
-                half[0] += close / 2
-                half[-1] += close / 2
-            ds[a:b] = half
+        n = len(self.xy)
+        ds = np.zeros(n)
+        if n < 2:
+            return ds
+        seg = np.hypot(*np.diff(self.xy, axis=0).T)
+        starts = self.offsets[1:-1]                 # first point of every path but the first
+        seg[starts[starts < n] - 1] = 0.0          # no segment from one path's end to the next one's start
+        ds[:-1] += seg / 2
+        ds[1:] += seg / 2
+        rings = np.flatnonzero(self.closed & (np.diff(self.offsets) >= 2))
+        if len(rings):
+            first, last = self.offsets[rings], self.offsets[rings + 1] - 1
+            close = np.hypot(*(self.xy[first] - self.xy[last]).T) / 2
+            np.add.at(ds, first, close)
+            np.add.at(ds, last, close)
         return ds
 
     def path_lengths(self) -> np.ndarray:
