@@ -1,6 +1,7 @@
 """How `paintcam plan` grows with the canvas: wall time and peak memory at 1 px/mm.
 
     python benchmarks/scale.py [--sizes 400,800,1600,3200,4000] [--solver lsq] [--picture samples/cameraman.png]
+                               [--extra '--no-motion']
 
 Each size is a square canvas of that many mm (the picture resampled), planned with strokes 81/27/9 and the
 paper-2015 spray at 1000 mm/s, as a subprocess (`paintcam plan ... -q`). Prints, per size, the wall time,
@@ -30,6 +31,9 @@ def main() -> None:
     ap.add_argument("--sizes", default="400,800,1600,3200,4000")
     ap.add_argument("--solver", default="lsq")
     ap.add_argument("--picture", type=Path, default=ROOT / "samples" / "cameraman.png")
+    ap.add_argument("--extra", default="--no-motion",
+                    help="more options for paintcam plan (default --no-motion: the planning alone, issue 3's "
+                         "bar; give '' to include the motion stage)")
     args = ap.parse_args()
     out_root = Path(tempfile.mkdtemp(prefix="paintcam-scale-"))
     print(f"# machine: {platform.machine()}, {os.cpu_count()} cores; solver {args.solver}; {args.picture.name}")
@@ -39,7 +43,7 @@ def main() -> None:
     for size in (int(s) for s in args.sizes.split(",")):
         out = out_root / f"s{size}"
         cmd = [sys.executable, "-m", "paintcam", "plan", str(args.picture), "-o", str(out), "--width-mm", str(size),
-               "--solver", args.solver, "-q"]
+               "--solver", args.solver, "-q", *args.extra.split()]
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True)
         wall = time.perf_counter() - t0
