@@ -478,8 +478,9 @@ def reach_map(cell: Cell, width_mm: float, height_mm: float, standoff_mm: float,
 REACH_CODES = ("reachable", "below the manipulability margin", "at a joint limit", "unreachable")
 
 
-def reach_figure(xs: np.ndarray, ys: np.ndarray, grid: np.ndarray, standoff_mm: float, name: str):
-    """The canvas coloured by reachability (:func:`reach_map`), +Y up, mm on the axes."""
+def reach_figure(xs: np.ndarray, ys: np.ndarray, grid: np.ndarray, standoff_mm: float | list[float], name: str):
+    """The canvas coloured by reachability (:func:`reach_map`; with several standoffs, the worst code of
+    each cell over them), +Y up, mm on the axes."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -496,7 +497,9 @@ def reach_figure(xs: np.ndarray, ys: np.ndarray, grid: np.ndarray, standoff_mm: 
     ax.imshow(grid, origin="lower", extent=extent, cmap=ListedColormap(colours), vmin=-0.5, vmax=3.5,
               interpolation="nearest")
     share = np.mean(grid == 0) * 100
-    ax.set_title(f"{name}: reach at standoff {standoff_mm:g} mm, {share:.1f} % reachable", fontsize=9)
+    zs = standoff_mm if isinstance(standoff_mm, list) else [standoff_mm]
+    ax.set_title(f"{name}: reach at standoff{'s' if len(zs) > 1 else ''} {'/'.join(f'{z:g}' for z in zs)} mm, "
+                 f"{share:.1f} % reachable at all", fontsize=9)
     ax.set_xlabel("x (mm)", fontsize=8)
     ax.set_ylabel("y (mm)", fontsize=8)
     ax.legend(handles=[Patch(color=c, label=lab) for c, lab in zip(colours, REACH_CODES)], fontsize=7,

@@ -179,8 +179,10 @@ def _execute(result: Plan, cell, motion: MotionOptions, progress: Progress | Non
     painted = [layer for layer in result.layers if len(layer.paths)]
     if cell.kind == "robot" and painted:
         w, h = result.width_px / result.px_per_mm, result.height_px / result.px_per_mm
-        z = min(layer.stroke.standoff_mm for layer in painted)
-        reach = (*reach_map(cell, w, h, z, step_mm=max(w, h) / 40.0), z)
+        # the worst over every layer's standoff (reach changes with it)
+        maps = [reach_map(cell, w, h, layer.stroke.standoff_mm, step_mm=max(w, h) / 40.0) for layer in painted]
+        worst = np.max(np.stack([m[2] for m in maps]), axis=0)
+        reach = (maps[0][0], maps[0][1], worst, [layer.stroke.standoff_mm for layer in painted])
     figures["compute_s"] = time.perf_counter() - t0
     return _Executed(ex, figures, cell_report, cell, reach)
 
