@@ -23,7 +23,7 @@ PICTURES = [ROOT / "samples" / n for n in ("cameraman.png", "astronaut.png", "co
 
 def plan(picture: Path, out: Path, *options: str) -> dict:
     cmd = [sys.executable, "-m", "paintcam", "plan", str(picture), "-o", str(out), "--width-mm", "800",
-           "--vmax-mm-s", "1000", "--spray", "paper-2015", "-q", *options]
+           "--vmax-mm-s", "1000", "--spray", "paper-2015", "-q", "--no-motion", *options]
     subprocess.run(cmd, check=True)
     return json.loads((out / "report.json").read_text())
 

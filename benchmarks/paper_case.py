@@ -41,7 +41,7 @@ def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[s
     else:
         strokes = ["--strokes-mm", "81,27,9", "--strategy", strategy]
     cmd = [sys.executable, "-m", "paintcam", "plan", str(picture), "-o", str(out), "--width-mm", "800",
-           *strokes, "--vmax-mm-s", "1000", "--spray", "paper-2015", "--solver", solver, "-q", *extra]
+           *strokes, "--vmax-mm-s", "1000", "--spray", "paper-2015", "--solver", solver, "-q", "--no-motion", *extra]
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True)

@@ -130,6 +130,7 @@ class _Joint:
         self.scale = np.concatenate([op.column_scale() for op in ops]) if ops else np.zeros(0)
         self.cuts = np.cumsum([0] + [op.n_points for op in ops])
         self.linear = s.time_weight * self.scale
+        self._cached: tuple[np.ndarray, np.ndarray] | None = None
 
     def parts(self, v: np.ndarray) -> list[np.ndarray]:
         return [v[a:b] for a, b in zip(self.cuts[:-1], self.cuts[1:])]
@@ -147,11 +148,12 @@ class _Joint:
 
     def gradient(self, r: np.ndarray) -> np.ndarray:
         slope = self.slope(r)
+        self._cached = (r, slope)  # value(r) right after gradient(r) reuses the slope
         return np.concatenate([op.adjoint(slope) for op in self.ops]) * self.scale + self.linear
 
     def value(self, r: np.ndarray, x: np.ndarray) -> float:
-        misfit = np.where(r > 0, self.over, np.float32(1.0)) * r * r
-        return 0.5 * float(np.add.reduce(misfit.ravel(), dtype=np.float64)) * float(self.area) + float(self.linear @ x)
+        slope = self._cached[1] if self._cached is not None and self._cached[0] is r else self.slope(r)
+        return 0.5 * float(np.add.reduce((slope * r).ravel(), dtype=np.float64)) + float(self.linear @ x)
 
     def line_minimum(self, r: np.ndarray, q: np.ndarray, d: np.ndarray) -> float:
         """argmin over [0, 1] of f(x + lam d), where ``q = A d``: safeguarded Newton on the piecewise quadratic."""
