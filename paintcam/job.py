@@ -10,6 +10,7 @@ import math
 import resource
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -212,6 +213,18 @@ def _baseline(result: Plan, raster: Plan, target: np.ndarray) -> dict[str, Any]:
     }
 
 
+def _paths_pictures(out: Path, result: Plan, target: np.ndarray, canvases: list[np.ndarray]) -> list[str]:
+    from . import plots
+
+    names = []
+    canvas = np.zeros_like(target)
+    for k in range(len(result.layers)):
+        iti = np.maximum(target - canvas, 0.0)
+        names.append(write_figure(out / f"paths_layer{k + 1}.png", plots.paths_figure(result, k, iti)).name)
+        canvas = canvases[k]
+    return names
+
+
 def _write_plan_folder(out: Path, result: Plan, target: np.ndarray, canvases: list[np.ndarray]) -> list[str]:
     from . import plots
 
@@ -220,18 +233,29 @@ def _write_plan_folder(out: Path, result: Plan, target: np.ndarray, canvases: li
     def keep(path: Path) -> None:
         files.append(path.name)
 
+    # the paths pictures are drawn in a second process meanwhile (2 s of the 20 s of an 800 mm plan);
+    # fork shares the plan without copying it
+    pool = None
+    try:
+        import multiprocessing
+
+        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
+        paths_job = pool.submit(_paths_pictures, out, result, target, canvases)
+    except (OSError, ValueError):
+        paths_job = None
     keep(write_png(out / "target.png", plots.to_gray16(target)))
     final = canvases[-1] if canvases else np.zeros_like(target)
     keep(write_png(out / "preview.png", plots.to_gray8(final)))
-    canvas = np.zeros_like(target)
-    for k, layer in enumerate(result.layers):
+    for k in range(len(result.layers)):
         keep(write_png(out / f"canvas_layer{k + 1}.png", plots.to_gray8(canvases[k])))
-        iti = np.maximum(target - canvas, 0.0)
-        keep(write_figure(out / f"paths_layer{k + 1}.png", plots.paths_figure(result, k, iti)))
-        canvas = canvases[k]
     if result.layers:
         keep(write_figure(out / "layers.png", plots.layers_figure(result, target, canvases)))
         keep(write_figure(out / "speed_profile.png", plots.speed_figure(result)))
+    try:
+        files += paths_job.result() if paths_job is not None else _paths_pictures(out, result, target, canvases)
+    finally:
+        if pool is not None:
+            pool.shutdown()
     keep(write_plan(out / "plan.npz", result))
     files.append("report.json")
     return files
