@@ -124,12 +124,12 @@ def front_figure(candidates: list[dict], raster: dict, chosen: list[float], rmse
     e = np.array([c["rmse"] for c in candidates])
     ax.plot(t, e, "o", color="tab:blue", label="layered schedules")
     for c, x, y in zip(candidates, t, e):
-        label = "/".join(f"{d:g}" for d in c["strokes_mm"])
-        if c.get("time_weight"):
-            label += f" @{c['time_weight']:g}"
+        # short labels (the layer count and the time weight): full diameter lists overlap on a crowded front
+        label = f"{len(c['strokes_mm'])}" + (f" @{c['time_weight']:g}" if c.get("time_weight") else "")
         ax.annotate(label, (x, y), fontsize=6, xytext=(4, 4), textcoords="offset points")
         if list(c["strokes_mm"]) == list(chosen) and c.get("time_weight") == chosen_time_weight:
-            ax.plot([x], [y], "o", ms=12, mfc="none", mec="tab:green", mew=2, label="chosen")
+            ax.plot([x], [y], "o", ms=12, mfc="none", mec="tab:green", mew=2,
+                    label="chosen: " + "/".join(f"{d:g}" for d in chosen) + " mm")
     ax.plot([raster["paint_time_s"] / 3600.0], [raster["rmse"]], "s", color="tab:gray",
             label=f"raster at {raster['strokes_mm'][0]:g} mm")
     ax.axhline(rmse_bound, color="tab:red", ls="--", lw=0.8, label="RMSE bound (--quality)")
@@ -138,7 +138,7 @@ def front_figure(candidates: list[dict], raster: dict, chosen: list[float], rmse
     ax.xaxis.set_minor_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}" if v < 10 else ""))
     ax.set_xlabel("paint time (h, log scale)", fontsize=8)
     ax.set_ylabel("RMSE of the simulated canvas (intensity)", fontsize=8)
-    ax.set_title("--strokes-mm auto: paint time against quality (diameters in mm @ time weight)", fontsize=9)
+    ax.set_title("--strokes-mm auto: paint time against quality (labels: layers @ time weight)", fontsize=9)
     ax.tick_params(labelsize=7)
     ax.legend(fontsize=7)
     fig.tight_layout()
