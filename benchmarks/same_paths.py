@@ -39,16 +39,20 @@ def lsq_at_time(iti, uv, ds, stroke, before, target, time_s: float):
     kernel = stroke_kernel(stroke, 1.0)
     lo, hi = 1.0, 1e5  # log-bisection: a heavier over-paint weight lays less paint
     best = None
+    fastest = None
     for _ in range(18):
         w = float(np.sqrt(lo * hi))
         (dwell,), (on,), _ = solve_lsq(iti, [uv], [ds], [stroke], 1.0, VMAX, LsqSettings(over_weight=w, time_weight=0.0))
         t = float(dwell.sum())
         if t <= time_s and (best is None or t > best[0]):
             best = (t, w, dwell, on, t)  # the closest at or below the paper's time
+        if fastest is None or t < fastest[0]:
+            fastest = (t, w, dwell, on, t)
         if 0.999 * time_s <= t <= time_s:
             break
         lo, hi = (w, hi) if t > time_s else (lo, w)
-    _, w, dwell, on, t = best
+    # no weight up to 1e5 got down to the paper's time: report the fastest, marked in the table
+    _, w, dwell, on, t = best if best is not None else fastest
     canvas = np.minimum(before + DepositOperator(uv[on], kernel, iti.shape).apply(dwell[on]), 1.0)
     return t, w, quality(canvas, target)
 
@@ -80,7 +84,7 @@ def main() -> None:
                 ds = layer.paths.step_lengths()
                 row(pic.name, case, "paper", layer.paint_time_s, quality(canvases[k], T))
                 t, w, q = lsq_at_time(iti, uv, ds, layer.stroke, before, T, layer.paint_time_s)
-                row(pic.name, case, "lsq", t, q, f"{w:.0f}")
+                row(pic.name, case, "lsq", t, q, f"{w:.0f}" + ("" if t <= layer.paint_time_s else " (slower: no weight reached the paper's time)"))
                 before = canvases[k]
         print(f"# {pic.name}: {time.perf_counter() - t0:.0f} s", flush=True)
 
