@@ -7,8 +7,10 @@ command (`paintcam plan ... -q`) in a subprocess; wall time and peak RSS are tha
 
 Per picture: the raster at 9 mm (lsq, the reference: time weight 0, the best picture a raster gives), the
 same raster at the default time weight (for comparison), layered 81/27/9 with the paper's solver and with
-lsq, and --strokes-mm auto over 9-81 mm (with every schedule it planned: the paint-time/RMSE front). Ratios
-and the figures in brackets are against the reference raster of the same picture.
+lsq, and --strokes-mm auto over 9-81 mm (with every schedule it planned: the paint-time/RMSE front); then
+81/27/9 and auto with the lsq weights searched for the fastest plan within the issue's quality bars
+(--quality 1.12 --max-overpaint 1.2; every plan the search made is a front row). Ratios and the figures
+in brackets are against the reference raster of the same picture. --runs picks strategies.
 """
 
 from __future__ import annotations
@@ -31,9 +33,17 @@ LARGEST = load_profile("paper-2015").stroke_for_diameter(81.0)
 PICTURES = [ROOT / "samples" / n for n in ("cameraman.png", "astronaut.png", "coffee.png", "chelsea.png")]
 
 
+# the issue's quality bars as the requirement of the weight search: RMSE <= 1.12 x and over-paint <= 1.2 x the raster's
+BOUNDS = ["--quality", "1.12", "--max-overpaint", "1.2"]
+
+
 def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[str]) -> dict:
     if strategy == "auto":
         strokes = ["--strokes-mm", "auto", "--stroke-range-mm", "9,81"]
+    elif strategy == "auto-search":  # every schedule's lsq weights searched within BOUNDS
+        strokes = ["--strokes-mm", "auto", "--stroke-range-mm", "9,81", *BOUNDS]
+    elif strategy == "layered-search":  # 81/27/9 with the lsq weights searched within BOUNDS
+        strokes = ["--strokes-mm", "81,27,9", *BOUNDS]
     elif strategy == "raster":  # the reference: the best picture a raster gives (paintcam.planner.reference_raster)
         strokes = ["--strokes-mm", "9", "--strategy", "raster", "--time-weight", "0"]
     elif strategy == "raster-priced":  # the raster with the default price on paint time, for comparison
@@ -54,7 +64,8 @@ def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[s
     return report
 
 
-RUNS = [("lsq", "raster"), ("lsq", "raster-priced"), ("paper", "layered"), ("lsq", "layered"), ("lsq", "auto")]
+RUNS = [("lsq", "raster"), ("lsq", "raster-priced"), ("paper", "layered"), ("lsq", "layered"), ("lsq", "auto"),
+        ("lsq", "layered-search"), ("lsq", "auto-search")]
 
 
 def main() -> None:
@@ -62,7 +73,13 @@ def main() -> None:
     ap.add_argument("--pictures", nargs="*", type=Path, default=PICTURES)
     ap.add_argument("--out", type=Path, default=None, help="keep the job folders here")
     ap.add_argument("--extra", default="", help="more options for paintcam plan, e.g. '--max-passes 1'")
+    ap.add_argument("--runs", default=",".join(r for _, r in RUNS),
+                    help="which strategies, comma-separated (the raster, every row's reference, always runs)")
     args = ap.parse_args()
+    wanted = {"raster", *args.runs.split(",")}
+    unknown = wanted - {r for _, r in RUNS}
+    if unknown:
+        ap.error(f"--runs: unknown {', '.join(sorted(unknown))}")
     out_root = args.out or Path(tempfile.mkdtemp(prefix="paintcam-bench-"))
     print(f"# machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
     print("| picture | strategy | solver | strokes (mm) | paint time (s) | ratio | RMSE (x raster) | SSIM (- raster) | "
@@ -70,7 +87,7 @@ def main() -> None:
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for picture in args.pictures:
         raster = None
-        for solver, strategy in RUNS:
+        for solver, strategy in [r for r in RUNS if r[1] in wanted]:
             out = out_root / f"{picture.stem}-{strategy}-{solver}"
             r = run_plan(picture, out, strategy, solver, args.extra.split())
             raster = raster or r  # the first run, the lsq raster, is every row's reference
@@ -83,12 +100,17 @@ def main() -> None:
                   f"{100 * q['overpaint_fraction']:.2f} % ({q['overpaint_fraction'] / max(rq['overpaint_fraction'], 1e-12):.2f}) | "
                   f"{q['mean_positive_excess']:.5f} | {floor:,.0f} | {r['wall_s']:.1f} | {r['peak_rss_mb']:.0f} |",
                   flush=True)
-            if strategy == "auto":
+            if strategy.startswith("auto") or strategy == "layered-search":
+                sr = r["schedule"]["raster"]
+                if abs(sr["rmse"] - rq["rmse"]) > 1e-9 * rq["rmse"]:
+                    print(f"# note: the search's own raster differs: RMSE {sr['rmse']:.6f} against {rq['rmse']:.6f}")
                 for c in r["schedule"]["candidates"]:
-                    print(f"|  | front | lsq | {'/'.join(f'{d:g}' for d in c['strokes_mm'])} | "
+                    weights = f" @{c['time_weight']:.3g}" + (f", {c['over_weight']:.0f}" if c.get("over_weight") else "")
+                    print(f"|  | front | lsq | {'/'.join(f'{d:g}' for d in c['strokes_mm'])}{weights} | "
                           f"{c['paint_time_s']:,.0f} | {c['paint_time_s'] / raster['paint_time_s']:.3f} | "
                           f"{c['rmse']:.4f} ({c['rmse'] / rq['rmse']:.3f}) | {c['ssim']:.3f} | "
-                          f"{100 * c['overpaint_fraction']:.2f} % | | | | |", flush=True)
+                          f"{100 * c['overpaint_fraction']:.2f} % "
+                          f"({c['overpaint_fraction'] / max(rq['overpaint_fraction'], 1e-12):.2f}) | | | | |", flush=True)
     print(f"# job folders: {out_root}")
 
 

@@ -96,9 +96,15 @@ _PLAN_OPTIONS = [
                        "fastest within --quality (several times the work; draws front.png)."),
     click.option("--stroke-range-mm", default="9,81", show_default=True,
                   help="With --strokes-mm auto: smallest and largest stroke diameter in mm."),
-    click.option("--quality", type=float, default=1.10, show_default=True,
-                  help="With --strokes-mm auto: the largest RMSE allowed, as a multiple of the RMSE of the "
-                       "raster at the smallest stroke (1 = as good as the raster; higher = faster)."),
+    click.option("--quality", type=float, default=None,
+                  help="The largest RMSE allowed, as a multiple of the RMSE of the raster at the smallest "
+                       "stroke (1 = as good as the raster; higher = faster). With --strokes-mm auto it bounds "
+                       "the choice; on fixed strokes it searches --time-weight and --over-weight for the "
+                       "fastest plan within it (about 5-12 plans). [default: 1.1]"),
+    click.option("--max-overpaint", type=float, default=None,
+                  help="The largest over-paint fraction allowed (pixels more than one gray level above the "
+                       "target), as a multiple of the raster's: searches --time-weight and --over-weight per "
+                       "schedule for the fastest plan within it and --quality (about 5-12 plans each)."),
     click.option("--vmax-mm-s", type=float, default=1000.0, show_default=True,
                   help="Speed limit of the gun along the path, mm/s. Sets the shortest dwell per point."),
     click.option("--strategy", type=click.Choice(STRATEGIES), default="layered", show_default=True,
@@ -116,6 +122,9 @@ _PLAN_OPTIONS = [
                   help="--solver lsq: what a second of paint time is worth, in mm^2 of squared intensity "
                        "error. Higher: faster and coarser; 0: the best picture whatever the time "
                        "(docs/benchmarks.md has the trade-off)."),
+    click.option("--over-weight", type=float, default=PlanSettings.over_weight, show_default=True,
+                  help="--solver lsq: how much more a unit of over-paint costs than a unit of under-paint (paint "
+                       "cannot be taken off). Higher: less over-paint, more under-paint and paint time."),
     click.option("--compare-raster", is_flag=True,
                   help="Also plan the raster baseline and report the paint-time ratio (doubles the work)."),
     click.option("--cell", "cell", type=click.Path(path_type=Path, dir_okay=False), default=None,
@@ -147,8 +156,9 @@ def _plan_options(f):
     return f
 
 
-def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float, vmax_mm_s: float, strategy: str,
-                    solver: str, max_passes: int | None, time_weight: float, valve_delay_s: float,
+def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None, max_overpaint: float | None,
+                    vmax_mm_s: float, strategy: str, solver: str, max_passes: int | None, time_weight: float,
+                    over_weight: float, valve_delay_s: float,
                     loop_iterations: int | None, station_width_mm: float | None, station_overlap_mm: float | None,
                     no_motion: bool = False, **rest) -> dict:
     """The keyword arguments of :func:`paintcam.job.plan_job` from the plan options."""
@@ -172,12 +182,21 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float, vmax_
         if len(lo_hi) != 2:
             raise click.BadParameter(f"expected two diameters, smallest first, such as 9,81, not '{stroke_range_mm}'",
                                      param_hint="'--stroke-range-mm'")
-        auto = AutoSettings(range_mm=(lo_hi[0], lo_hi[1]), quality=quality)
+        auto = AutoSettings(range_mm=(lo_hi[0], lo_hi[1]), quality=AutoSettings.quality if quality is None else quality,
+                            overpaint=max_overpaint, search=max_overpaint is not None)
         strokes = PlanSettings.strokes_mm
     else:
         strokes = _parse_strokes(strokes_mm)
+        if quality is not None or max_overpaint is not None:
+            hint = "'--quality'" if quality is not None else "'--max-overpaint'"
+            if strategy == "raster" or len(strokes) < 2:
+                raise click.BadParameter("searches a layered plan's weights: give at least two diameters, "
+                                         "without --strategy raster", param_hint=hint)
+            auto = AutoSettings(range_mm=(min(strokes), max(strokes)),
+                                quality=AutoSettings.quality if quality is None else quality,
+                                overpaint=max_overpaint, search=True, schedules=(strokes,))
     settings = PlanSettings(strokes_mm=strokes, vmax_mm_s=vmax_mm_s, strategy=strategy,
-                            solver=solver, max_passes=max_passes, time_weight=time_weight)
+                            solver=solver, max_passes=max_passes, time_weight=time_weight, over_weight=over_weight)
     return dict(settings=settings, auto=auto, motion=MotionOptions(not no_motion, valve_delay_s, loop_iterations),
                 stations=stations, **rest)
 
@@ -193,7 +212,8 @@ def plan_cmd(image: Path, out_dir: Path, quiet: bool, **options) -> None:
     Writes to the job folder: report.json (paint time in s, quality, per-layer figures), plan.npz (paths
     in mm, dwell in s per point; see docs/plan-format.md), target.png (16-bit, value/65535 = target
     intensity), preview.png (the simulated canvas), canvas_layerN.png, paths_layerN.png, layers.png
-    and speed_profile.png; with --strokes-mm auto also front.png (paint time against RMSE per schedule);
+    and speed_profile.png; with --strokes-mm auto, --quality or --max-overpaint also front.png (paint time
+    against RMSE and over-paint of every plan tried);
     with the motion stage motion.npz, executed.png (and reach.png for a robot cell).
 
     With --station-width-mm: one such job per station under stations/01/, 02/ ..., and in the job folder
@@ -228,8 +248,14 @@ def _summary(report: dict, out_dir: Path) -> None:
     sched = report.get("schedule")
     if sched:
         weight = f" at time weight {sched['chosen_time_weight']:g}" if sched.get("chosen_time_weight") else ""
-        console.print(f"auto: chose {'/'.join(f'{d:g}' for d in sched['chosen'])} mm{weight} of "
-                      f"{len(sched['candidates'])} schedules (RMSE bound {sched['rmse_bound']:.4f}); see front.png")
+        if sched.get("chosen_over_weight"):
+            weight += f", over-paint weight {sched['chosen_over_weight']:g}"
+        bounds = f"RMSE bound {sched['rmse_bound']:.4f}"
+        if sched.get("overpaint_bound") is not None:
+            bounds += f", over-paint bound {100 * sched['overpaint_bound']:.2f} %"
+        console.print(f"{'chose' if sched['met'] else 'closest to the bounds:'} "
+                      f"{'/'.join(f'{d:g}' for d in sched['chosen'])} mm{weight} of "
+                      f"{len(sched['candidates'])} plans ({bounds}); see front.png")
     base = report.get("raster_baseline")
     if base:
         ratio = base["paint_time_ratio"]

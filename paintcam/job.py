@@ -106,10 +106,14 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
         extra["schedule"] = choice.as_dict()
         extra["raster_baseline"] = _baseline(result, choice.raster_plan, target.intensity)
         if not choice.met:
+            bounds = f"RMSE {choice.quality:g} x the raster's ({choice.quality * choice.raster.rmse:.4f})"
+            if choice.overpaint_bound is not None:
+                bounds += (f" and over-paint {choice.overpaint:g} x the raster's "
+                           f"({100 * choice.overpaint_bound:.2f} %)")
             messages.append(
-                f"no schedule reached RMSE {choice.quality:g} x the raster's ({choice.quality * choice.raster.rmse:.4f}); "
-                f"kept the closest, {choice.chosen.label} (mm @ time weight; RMSE "
-                f"{choice.chosen.rmse:.4f}); raise --quality or widen --stroke-range-mm")
+                f"no plan reached {bounds}; kept the closest, {choice.chosen.label} (mm @ time weight; RMSE "
+                f"{choice.chosen.rmse:.4f}, over-paint {100 * choice.chosen.overpaint_fraction:.2f} %); raise "
+                f"--quality or --max-overpaint, or widen --stroke-range-mm")
     else:
         result = plan(target, profile, settings, progress=part(0.0, share))
         if compare_raster and settings.strategy != "raster":
@@ -170,7 +174,8 @@ def write_job(out_dir: str | Path, job: FinishedJob) -> dict[str, Any]:
         from . import plots
 
         write_figure(out / "front.png", plots.front_figure(sch["candidates"], sch["raster"], sch["chosen"],
-                                                           sch["rmse_bound"], sch["chosen_time_weight"]))
+                                                           sch["rmse_bound"], sch["chosen_time_weight"],
+                                                           sch.get("chosen_over_weight"), sch.get("overpaint_bound")))
         files.append("front.png")
     report["files"] = sorted(files)
     report["compute_s"] = job.compute_s + (time.perf_counter() - t0)

@@ -74,7 +74,7 @@ def validate_settings(s: PlanSettings) -> None:
                          f"{','.join(f'{d:g}' for d in s.strokes_mm)}")
     positive("--vmax-mm-s", s.vmax_mm_s)
     positive("spacing_sigma", s.spacing_sigma)
-    positive("over_weight", s.over_weight)
+    positive("--over-weight", s.over_weight)
     if not (isinstance(s.time_weight, (int, float)) and math.isfinite(s.time_weight) and s.time_weight >= 0):
         raise InputError(f"--time-weight must be a finite number >= 0, not {s.time_weight!r}")
     positive("step_px", s.step_px)

@@ -118,33 +118,45 @@ def speed_figure(plan: Plan, excerpt_m: float = 2.0):
 
 
 def front_figure(candidates: list[dict], raster: dict, chosen: list[float], rmse_bound: float,
-                 chosen_time_weight: float | None = None):
-    """Paint time against RMSE of every schedule ``--strokes-mm auto`` planned, with the raster and the bound.
+                 chosen_time_weight: float | None = None, chosen_over_weight: float | None = None,
+                 overpaint_bound: float | None = None):
+    """Paint time against RMSE of every plan ``--strokes-mm auto`` (or the weight search) made, with the raster
+    and the bound; with ``overpaint_bound``, a second panel of paint time against the over-paint fraction.
 
-    ``candidates``, ``raster``: dicts with ``strokes_mm``, ``paint_time_s``, ``rmse`` (``Candidate.as_dict``).
+    ``candidates``, ``raster``: dicts with ``strokes_mm``, ``paint_time_s``, ``rmse``, ``overpaint_fraction``
+    and the weights (``Candidate.as_dict``).
     """
-    fig, ax = plt.subplots(figsize=(7, 4.4), dpi=110)
+    panels = [("rmse", "RMSE of the simulated canvas (intensity)", 1.0, rmse_bound, "RMSE bound (--quality)")]
+    if overpaint_bound is not None:
+        panels.append(("overpaint_fraction", "over-paint (% of pixels > target + 1/255)", 100.0, overpaint_bound,
+                       "over-paint bound (--max-overpaint)"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(7 * len(panels), 4.4), dpi=110, squeeze=False)
     t = np.array([c["paint_time_s"] for c in candidates]) / 3600.0
-    e = np.array([c["rmse"] for c in candidates])
-    ax.plot(t, e, "o", color="tab:blue", label="layered schedules")
-    for c, x, y in zip(candidates, t, e):
-        # short labels (the layer count and the time weight): full diameter lists overlap on a crowded front
-        label = f"{len(c['strokes_mm'])}" + (f" @{c['time_weight']:g}" if c.get("time_weight") else "")
-        ax.annotate(label, (x, y), fontsize=6, xytext=(4, 4), textcoords="offset points")
-        if list(c["strokes_mm"]) == list(chosen) and c.get("time_weight") == chosen_time_weight:
-            ax.plot([x], [y], "o", ms=12, mfc="none", mec="tab:green", mew=2,
-                    label="chosen: " + "/".join(f"{d:g}" for d in chosen) + " mm")
-    ax.plot([raster["paint_time_s"] / 3600.0], [raster["rmse"]], "s", color="tab:gray",
-            label=f"raster at {raster['strokes_mm'][0]:g} mm")
-    ax.axhline(rmse_bound, color="tab:red", ls="--", lw=0.8, label="RMSE bound (--quality)")
-    ax.set_xscale("log")
-    ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
-    ax.xaxis.set_minor_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}" if v < 10 else ""))
-    ax.set_xlabel("paint time (h, log scale)", fontsize=8)
-    ax.set_ylabel("RMSE of the simulated canvas (intensity)", fontsize=8)
-    ax.set_title("--strokes-mm auto: paint time against quality (labels: layers @ time weight)", fontsize=9)
-    ax.tick_params(labelsize=7)
-    ax.legend(fontsize=7)
+    for ax, (key, ylabel, scale, bound, bound_label) in zip(axes[0], panels):
+        e = np.array([c[key] for c in candidates]) * scale
+        ax.plot(t, e, "o", color="tab:blue", label="layered plans")
+        for c, x, y in zip(candidates, t, e):
+            # short labels (the layer count and the weights): full diameter lists overlap on a crowded front
+            label = f"{len(c['strokes_mm'])}" + (f" @{c['time_weight']:.3g}" if c.get("time_weight") else "")
+            if c.get("over_weight") and chosen_over_weight:
+                label += f",{c['over_weight']:g}"
+            ax.annotate(label, (x, y), fontsize=6, xytext=(4, 4), textcoords="offset points")
+            if (list(c["strokes_mm"]) == list(chosen) and c.get("time_weight") == chosen_time_weight
+                    and (not chosen_over_weight or c.get("over_weight") == chosen_over_weight)):
+                ax.plot([x], [y], "o", ms=12, mfc="none", mec="tab:green", mew=2,
+                        label="chosen: " + "/".join(f"{d:g}" for d in chosen) + " mm")
+        ax.plot([raster["paint_time_s"] / 3600.0], [raster[key] * scale], "s", color="tab:gray",
+                label=f"raster at {raster['strokes_mm'][0]:g} mm")
+        ax.axhline(bound * scale, color="tab:red", ls="--", lw=0.8, label=bound_label)
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}" if v < 10 else ""))
+        ax.set_xlabel("paint time (h, log scale)", fontsize=8)
+        ax.set_ylabel(ylabel, fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=7)
+    weights = "time weight, over-paint weight" if chosen_over_weight else "time weight"
+    axes[0, 0].set_title(f"paint time against quality (labels: layers @ {weights})", fontsize=9)
     fig.tight_layout()
     return fig
 

@@ -14,8 +14,16 @@ under-paint. The trade-off depends on the picture, so this module plans it rathe
    machine two plans at once each ran 2.5 times slower than alone (chelsea, 800 mm: auto in 77 s serial
    against 85 s with two workers). ``workers=2`` runs two worker processes, for machines with the memory
    bandwidth to gain from it.
-3. The choice is the fastest candidate whose RMSE is at most ``quality`` times the raster's. If none is,
-   the one with the lowest RMSE, with a message saying so.
+3. The choice is the fastest candidate whose RMSE is at most ``quality`` times the raster's (and, with
+   ``overpaint``, whose over-paint fraction is at most that many times the raster's). If none is, the one
+   closest to the bounds (the least largest ratio to them), with a message saying so.
+
+**Weight search** (``search=True``; the command line turns it on with ``--max-overpaint``, or with
+``--quality`` on fixed strokes): instead of fixed multiples, each schedule's time weight and over-paint
+weight are searched for the fastest plan within both bounds (:func:`search_weights`). One pair of weights
+does not suit every picture: on a smooth one (chelsea) the default price of paint time leaves RMSE on the
+table and its over-paint is speckle that a heavier over-paint weight removes; on a textured one (the
+astronaut) the same weights are about right (docs/benchmarks.md).
 
 The candidates' paint time against RMSE is the front that ``plots.front_figure`` draws.
 """
@@ -49,6 +57,10 @@ class AutoSettings:
     time_weights: tuple[float, ...] = (1.0, 1.25, 1.6)  # lsq: multiples of --time-weight tried per count
     quality: float = 1.10
     workers: int = 1                              # plans at once (see the module's note on cores)
+    overpaint: float | None = None                # largest over-paint fraction allowed, x the raster's
+    search: bool = False                          # search the lsq weights per schedule (search_weights)
+    schedules: tuple[tuple[float, ...], ...] | None = None  # None: geometric over range_mm, one per count
+    max_plans: int = 12                           # weight search: plans per schedule at most
 
 
 @dataclass(frozen=True)
@@ -59,15 +71,19 @@ class Candidate:
     ssim: float
     overpaint_fraction: float
     time_weight: float = 0.0
+    over_weight: float = 0.0
 
     @property
     def label(self) -> str:
-        return "/".join(f"{d:g}" for d in self.strokes_mm) + (f" @{self.time_weight:g}" if self.time_weight else "")
+        weights = f" @{self.time_weight:g}" if self.time_weight else ""
+        if self.over_weight:
+            weights += f", over {self.over_weight:g}"
+        return "/".join(f"{d:g}" for d in self.strokes_mm) + weights
 
     def as_dict(self) -> dict:
         return {"strokes_mm": list(self.strokes_mm), "time_weight": self.time_weight,
-                "paint_time_s": self.paint_time_s, "rmse": self.rmse, "ssim": self.ssim,
-                "overpaint_fraction": self.overpaint_fraction}
+                "over_weight": self.over_weight, "paint_time_s": self.paint_time_s, "rmse": self.rmse,
+                "ssim": self.ssim, "overpaint_fraction": self.overpaint_fraction}
 
 
 @dataclass(frozen=True)
@@ -81,11 +97,17 @@ class Choice:
     raster_plan: Plan
     quality: float
     met: bool
+    overpaint: float | None = None
+
+    @property
+    def overpaint_bound(self) -> float | None:
+        return None if self.overpaint is None else self.overpaint * self.raster.overpaint_fraction
 
     def as_dict(self) -> dict:
         return {"quality": self.quality, "rmse_bound": self.quality * self.raster.rmse, "met": self.met,
+                "overpaint": self.overpaint, "overpaint_bound": self.overpaint_bound,
                 "chosen": list(self.chosen.strokes_mm), "chosen_time_weight": self.chosen.time_weight,
-                "raster": self.raster.as_dict(),
+                "chosen_over_weight": self.chosen.over_weight, "raster": self.raster.as_dict(),
                 "candidates": [c.as_dict() for c in self.candidates]}
 
 
@@ -98,6 +120,11 @@ def validate_auto(a: AutoSettings, profile: SprayProfile) -> None:
         raise InputError(f"--quality must be at least 1 (the raster's RMSE), not {a.quality!r}")
     if not a.counts or min(a.counts) < 2:
         raise InputError("auto schedules need at least 2 layers each")
+    if a.overpaint is not None and not (math.isfinite(a.overpaint) and a.overpaint > 0):
+        raise InputError(f"--max-overpaint must be a positive multiple of the raster's over-paint fraction, "
+                         f"not {a.overpaint!r}")
+    if a.max_plans < 1:
+        raise InputError(f"the weight search needs at least 1 plan per schedule, not {a.max_plans}")
     if not a.time_weights or not all(math.isfinite(m) and m >= 0 for m in a.time_weights):
         raise InputError("auto time weights must be finite multiples >= 0 of --time-weight")
     plo, phi = profile.diameter_range_mm
@@ -123,16 +150,132 @@ def _plan_one(target: Target, profile: SprayProfile, settings: PlanSettings) -> 
     canvases = simulate(p)
     final = canvases[-1] if canvases else target.intensity * 0
     q = measure(final, target.intensity)
-    weight = settings.time_weight if settings.solver == "lsq" and settings.strategy == "layered" else 0.0
-    c = Candidate(tuple(settings.strokes_mm), p.paint_time_s, q.rmse, q.ssim, q.overpaint_fraction, weight)
+    lsq = settings.solver == "lsq" and settings.strategy == "layered"
+    c = Candidate(tuple(settings.strokes_mm), p.paint_time_s, q.rmse, q.ssim, q.overpaint_fraction,
+                  settings.time_weight if lsq else 0.0, settings.over_weight if lsq else 0.0)
     return p, c
+
+
+OVER_STEP = (1.1, 2 ** 0.5)    # weight search: least and most factor on the over-paint weight per step
+OVER_CAP = 4.0                 # weight search: over-paint weight at most this times --over-weight
+TIME_UP, TIME_DOWN = 1.6, 2.5  # weight search: factors on the time weight while bracketing
+MIN_TIME_WEIGHT = 1e-3
+MAX_LEVELS = 6                 # weight search: over-paint weights tried per schedule at most
+
+
+def violation(c: Candidate, rmse_bound: float, over_bound: float | None) -> str | None:
+    """The first bound ``c`` breaks ('rmse' or 'over-paint'), or None."""
+    if c.rmse > rmse_bound:
+        return "rmse"
+    if over_bound is not None and c.overpaint_fraction > over_bound:
+        return "over-paint"
+    return None
+
+
+def search_weights(run: Callable[[PlanSettings], tuple[Plan, Candidate]], base: PlanSettings, rmse_bound: float,
+                   over_bound: float | None, max_plans: int = 12
+                   ) -> tuple[tuple[Plan, Candidate] | None, list[Candidate]]:
+    """The fastest plan of ``base``'s schedule within both bounds, over the lsq time and over-paint weights.
+
+    Paint time falls as the time weight rises, while RMSE and over-paint rise; a heavier over-paint weight
+    lowers the over-paint and raises the RMSE and the time. Starting from ``base``'s weights, at one
+    over-paint weight at a time (at most :data:`MAX_LEVELS`):
+
+    - a plan over the over-paint bound raises the over-paint weight, by the factor the over-paint is over
+      its bound (x 1.05, within :data:`OVER_STEP`; the over-paint fraction falls about in inverse proportion
+      to the weight), up to :data:`OVER_CAP` times ``base.over_weight``, where it is treated as below;
+    - a plan over the RMSE bound lowers the time weight (by :data:`TIME_DOWN`, at most 3 times) until a
+      plan is feasible or over-paint alone fails;
+    - a feasible plan raises the time weight (by :data:`TIME_UP`, at most 4 times) until one is not;
+    - after the first bracket, both steps are the last bracket's width instead;
+    - a bracket (feasible, infeasible) is halved twice in log scale. If the over-paint bound stopped the
+      time weight, the search goes on from the bracket's infeasible end at an over-paint weight raised as
+      above; otherwise it ends (a heavier over-paint weight only costs RMSE).
+
+    At most ``max_plans`` plans. ``run`` plans one setting. Returns the fastest feasible plan and its
+    candidate (None if there is none) and every candidate, in the order planned.
+    """
+    tried: dict[tuple[float, float], Candidate] = {}
+    best: tuple[Plan, Candidate] | None = None
+    cap = base.over_weight * OVER_CAP
+
+    def key(tw: float, ow: float) -> tuple[float, float]:
+        return round(tw, 6), round(ow, 3)
+
+    def at(tw: float, ow: float) -> str | None:
+        """'ok', the violated bound, or None when the budget is spent."""
+        nonlocal best
+        if key(tw, ow) not in tried:
+            if len(tried) >= max_plans:
+                return None
+            p, c = run(replace(base, time_weight=tw, over_weight=ow))
+            tried[key(tw, ow)] = c
+            if violation(c, rmse_bound, over_bound) is None and (best is None or c.paint_time_s < best[1].paint_time_s):
+                best = (p, c)
+        return violation(tried[key(tw, ow)], rmse_bound, over_bound) or "ok"
+
+    def heavier(tw: float, ow: float) -> float:
+        excess = tried[key(tw, ow)].overpaint_fraction / max(over_bound or 0.0, 1e-12)
+        return min(cap, ow * min(OVER_STEP[1], max(OVER_STEP[0], 1.05 * excess)))
+
+    tw, ow, up, down = base.time_weight, base.over_weight, TIME_UP, TIME_DOWN
+    for _ in range(MAX_LEVELS):
+        last = ow >= cap * (1 - 1e-9)
+        v = at(tw, ow)
+        if v is None:
+            break
+        if v == "over-paint" and not last:
+            ow = heavier(tw, ow)
+            continue
+        lo = hi = stop = None
+        if v == "ok":
+            lo = tw
+            for _ in range(4):
+                v = at(lo * up, ow)
+                if v is None:
+                    break
+                if v != "ok":
+                    hi, stop = lo * up, v
+                    break
+                lo *= up
+        else:
+            hi, stop = tw, v
+            for _ in range(3):
+                t = hi / down
+                if t < MIN_TIME_WEIGHT:
+                    break
+                v = at(t, ow)
+                if v is None or v == "ok":
+                    lo = t if v == "ok" else None
+                    break
+                hi, stop = t, v
+                if v == "over-paint" and not last:
+                    break
+        if lo is not None and hi is not None:
+            for _ in range(2):
+                mid = math.sqrt(lo * hi)
+                v = at(mid, ow)
+                if v is None:
+                    break
+                if v == "ok":
+                    lo = mid
+                else:
+                    hi, stop = mid, v
+        if stop != "over-paint" or last or hi is None:
+            break
+        if lo is not None:  # the next bracket is about as wide as this one
+            up = down = max(hi / lo, 1.05)
+        tw, ow = hi, heavier(hi, ow)
+    return best, list(tried.values())
 
 
 def choose_schedule(target: Target, profile: SprayProfile, settings: PlanSettings, auto: AutoSettings,
                     progress: Progress | None = None) -> Choice:
     """Plan every candidate schedule and the raster; return the fastest candidate within the quality bound."""
     validate_auto(auto, profile)
-    schedules = candidate_schedules(auto.range_mm, auto.counts)
+    schedules = list(auto.schedules) if auto.schedules else candidate_schedules(auto.range_mm, auto.counts)
+    if auto.search:
+        return _search_schedules(target, profile, settings, auto, schedules, progress)
     jobs = [reference_raster(settings, auto.range_mm[0])]
     weights = [settings.time_weight * m for m in auto.time_weights] if settings.solver == "lsq" else [settings.time_weight]
     jobs += [replace(settings, strategy="layered", strokes_mm=s, time_weight=w) for s in schedules for w in weights]
@@ -162,9 +305,56 @@ def choose_schedule(target: Target, profile: SprayProfile, settings: PlanSetting
     return Choice(best[0], best[1], tuple(c for _, c in candidates), raster, raster_plan, auto.quality, met)
 
 
-def pick(candidates: list[Candidate], rmse_bound: float) -> tuple[int, bool]:
-    """Index of the fastest candidate with RMSE within the bound, and True; else the lowest RMSE, and False."""
-    within = [k for k, c in enumerate(candidates) if c.rmse <= rmse_bound]
+def _search_schedules(target: Target, profile: SprayProfile, settings: PlanSettings, auto: AutoSettings,
+                      schedules: list[tuple[float, ...]], progress: Progress | None) -> Choice:
+    """The weight search (:func:`search_weights`) on every schedule; the fastest feasible plan of all."""
+    if settings.solver != "lsq" or settings.strategy != "layered":
+        raise InputError("--max-overpaint and --quality on fixed strokes search the lsq solver's weights: "
+                         "use --solver lsq --strategy layered")
+    total = 1 + len(schedules) * auto.max_plans
+    done = [0]
+
+    def run(job: PlanSettings) -> tuple[Plan, Candidate]:
+        if progress:
+            progress(f"plan {done[0] + 1} ({'/'.join(f'{d:g}' for d in job.strokes_mm)} mm, time weight "
+                     f"{job.time_weight:.3g}, over-paint weight {job.over_weight:g})", done[0] / total)
+        out = _plan_one(target, profile, job)
+        done[0] += 1
+        return out
+
+    raster_plan, raster = run(reference_raster(settings, min(min(s) for s in schedules)))
+    rmse_bound = auto.quality * raster.rmse
+    over_bound = None if auto.overpaint is None else auto.overpaint * raster.overpaint_fraction
+    found: list[tuple[Plan, Candidate]] = []
+    candidates: list[Candidate] = []
+    for strokes in schedules:
+        best, tried = search_weights(run, replace(settings, strokes_mm=tuple(strokes)), rmse_bound, over_bound,
+                                     auto.max_plans)
+        candidates += tried
+        if best is not None:
+            found.append(best)
+    if found:
+        best, met = min(found, key=lambda pc: pc[1].paint_time_s), True
+    else:  # none within the bounds: re-plan the closest candidate (its plan was not kept)
+        k, met = pick(candidates, rmse_bound, over_bound)
+        c = candidates[k]
+        best = (plan(target, profile, replace(settings, strokes_mm=c.strokes_mm, time_weight=c.time_weight,
+                                              over_weight=c.over_weight)), c)
+    return Choice(best[0], best[1], tuple(candidates), raster, raster_plan, auto.quality, met, auto.overpaint)
+
+
+def pick(candidates: list[Candidate], rmse_bound: float, over_bound: float | None = None) -> tuple[int, bool]:
+    """Index of the fastest candidate within the bounds, and True; else the closest one, and False.
+
+    Closest: the lowest RMSE without an over-paint bound; with one, the least ``max(rmse / rmse_bound,
+    over-paint / over_bound)``.
+    """
+    within = [k for k, c in enumerate(candidates) if violation(c, rmse_bound, over_bound) is None]
     if within:
         return min(within, key=lambda k: candidates[k].paint_time_s), True
-    return min(range(len(candidates)), key=lambda k: candidates[k].rmse), False
+
+    def excess(c: Candidate) -> float:
+        e = c.rmse / rmse_bound
+        return e if over_bound is None else max(e, c.overpaint_fraction / max(over_bound, 1e-12))
+
+    return min(range(len(candidates)), key=lambda k: excess(candidates[k])), False

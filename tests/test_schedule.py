@@ -108,3 +108,97 @@ def test_cli_auto_writes_the_front_and_the_schedule(tmp_path, capsys):
     assert [la["diameter_mm"] for la in report["layers"]] == pytest.approx(s["chosen"])
     assert report["raster_baseline"]["paint_time_ratio"] < 1
     assert (out / "front.png").stat().st_size > 1000 and "front.png" in report["files"]
+
+
+# --- the weight search (--max-overpaint, --quality on fixed strokes) ---
+
+def _model(calls):
+    """A stand-in planner: paint time falls with the time weight and rises with the over-paint weight; RMSE
+    rises with both; over-paint rises with the time weight and falls with the over-paint weight."""
+    from paintcam.schedule import Candidate
+
+    def run(s):
+        calls.append((s.time_weight, s.over_weight))
+        tw, ow = s.time_weight, s.over_weight
+        c = Candidate(tuple(s.strokes_mm), 1000.0 / (1 + 10 * tw) * (1 + ow / 1000), 0.05 * (1 + tw) * (1 + ow / 2000),
+                      0.9, 0.02 * (1 + 5 * tw) * 80 / ow, tw, ow)
+        return object(), c
+    return run
+
+
+def test_weight_search_raises_the_overpaint_weight_while_overpaint_binds_and_stays_feasible():
+    from paintcam.schedule import search_weights, violation
+
+    calls = []
+    base = PlanSettings(time_weight=0.1, over_weight=80.0)
+    rmse_bound, over_bound = 0.05 * 1.2 * 1.08, 0.02 * 1.5   # at ow 80 over-paint binds first (tw 0.1)
+    best, tried = search_weights(_model(calls), base, rmse_bound, over_bound, max_plans=20)
+    assert best is not None and violation(best[1], rmse_bound, over_bound) is None
+    feasible = [c for c in tried if violation(c, rmse_bound, over_bound) is None]
+    assert best[1].paint_time_s == min(c.paint_time_s for c in feasible)
+    assert max(ow for _, ow in calls) > 80.0                 # it went to a heavier over-paint weight
+    # and there it is faster than the best the default over-paint weight allowed
+    at80 = [c for c in feasible if c.over_weight == 80.0]
+    assert at80 and best[1].paint_time_s < 0.95 * min(c.paint_time_s for c in at80)
+    assert len(calls) == len(set(calls)) == len(tried)       # no plan made twice
+
+
+def test_weight_search_stops_at_the_rmse_bound_and_keeps_to_its_budget():
+    from paintcam.schedule import search_weights
+
+    calls = []
+    # no over-paint bound: only the time weight moves, and the over-paint weight stays the default
+    best, tried = search_weights(_model(calls), PlanSettings(time_weight=0.1), 0.05 * 1.3, None, max_plans=20)
+    assert {ow for _, ow in calls} == {80.0}
+    assert best[1].rmse <= 0.05 * 1.3 and best[1].time_weight > 0.1   # went up from 0.1
+    calls.clear()
+    search_weights(_model(calls), PlanSettings(time_weight=0.1), 0.05 * 1.0001, 1e-9, max_plans=4)
+    assert len(calls) == 4                                   # nothing feasible: stops at the budget
+
+
+def test_pick_with_an_overpaint_bound_takes_the_fastest_feasible_else_the_least_excess():
+    c = [Candidate((81.0, 9.0), 100.0, 0.060, 0.8, 0.010), Candidate((81.0, 9.0), 50.0, 0.060, 0.8, 0.030),
+         Candidate((81.0, 9.0), 80.0, 0.064, 0.8, 0.012)]
+    assert pick(c, 0.065, 0.02) == (2, True)    # the fastest, 1, over-paints too much
+    assert pick(c, 0.065, None) == (1, True)
+    assert pick(c, 0.059, 0.011) == (0, False)  # none: the least max(RMSE / bound, over-paint / bound)
+
+
+def test_cli_quality_on_fixed_strokes_searches_the_weights(tmp_path):
+    import cv2
+
+    pic = tmp_path / "blob.png"
+    cv2.imwrite(str(pic), (blob_picture() * 255).astype(np.uint8))
+    out = tmp_path / "job"
+    assert main(["plan", str(pic), "-o", str(out), "--strokes-mm", "32,16,8", "--quality", "1.15",
+                 "--max-overpaint", "2", "-q", "--no-motion"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    s = report["schedule"]
+    raster = s["raster"]
+    assert s["met"] and s["rmse_bound"] == pytest.approx(1.15 * raster["rmse"])
+    assert report["quality"]["rmse"] <= s["rmse_bound"] * (1 + 1e-9)
+    assert report["quality"]["overpaint_fraction"] <= s["overpaint_bound"] + 1e-12
+    assert len({(c["time_weight"], c["over_weight"]) for c in s["candidates"]}) == len(s["candidates"]) >= 3
+    feasible = [c for c in s["candidates"] if c["rmse"] <= s["rmse_bound"] and
+                c["overpaint_fraction"] <= s["overpaint_bound"]]
+    assert report["paint_time_s"] == pytest.approx(min(c["paint_time_s"] for c in feasible))
+    assert all(c["strokes_mm"] == [32.0, 16.0, 8.0] for c in s["candidates"])
+    assert "front.png" in report["files"]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--max-overpaint", "-1"], "--max-overpaint must be a positive"),
+    (["--quality", "1.1", "--strategy", "raster", "--strokes-mm", "8"], "searches a layered plan's weights"),
+    (["--quality", "1.1", "--solver", "paper"], "search the lsq solver's weights"),
+    (["--over-weight", "nan"], "--over-weight must be a positive finite number"),
+])
+def test_cli_bad_search_options_say_what_to_fix(tmp_path, capsys, args, words):
+    import cv2
+
+    pic = tmp_path / "blob.png"
+    cv2.imwrite(str(pic), (blob_picture() * 255).astype(np.uint8))
+    out = tmp_path / "job"
+    assert main(["plan", str(pic), "-o", str(out), "--strokes-mm", "32,16,8", "-q", "--no-motion", *args]) != 0
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err and len(err.strip().splitlines()) <= 3
+    assert not out.exists()
