@@ -74,7 +74,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="keep the job folders here")
     ap.add_argument("--extra", default="", help="more options for paintcam plan, e.g. '--max-passes 1'")
     ap.add_argument("--runs", default=",".join(r for _, r in RUNS),
-                    help="which strategies, comma-separated (the raster, every row's reference, always runs)")
+                    help="which strategies, comma-separated ('layered' is both solvers'; the raster, every row's "
+                         "reference, always runs)")
     args = ap.parse_args()
     wanted = {"raster", *args.runs.split(",")}
     unknown = wanted - {r for _, r in RUNS}
