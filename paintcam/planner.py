@@ -3,7 +3,7 @@
 Layers go from the largest stroke to the smallest.
 
 - ``--solver lsq`` (default): every layer gets serpentine lines over the picture's ink, spaced
-  ``spacing_sigma`` of its stroke, and all layers' dwells are solved together (:mod:`paintcam.lsq`); points
+  ``spacing_sigma`` of its stroke (the finest) or ``large_spacing_sigma`` (the others), and all layers' dwells are solved together (:mod:`paintcam.lsq`); points
   the optimiser switches off split the lines into spray-on paths.
 - ``--solver paper``: each layer runs up to ``max_passes`` sub-iterations (passes): ITI = max(T - canvas,
   0) -> region (opened with the stroke) -> offset rings -> dwell times by the paper's critical-point solver
@@ -50,6 +50,7 @@ class PlanSettings:
     strategy: str = "layered"
     solver: str = "lsq"
     spacing_sigma: float = 1.5      # ring / line spacing, in sigmas of the layer's stroke
+    large_spacing_sigma: float = 0.75  # lsq: line spacing of every layer but the finest, in its sigmas
     max_passes: int | None = None   # sub-iterations per layer; None: the solver's own (PASSES)
     step_px: float = 1.0            # path points at most this far apart (canvas pixels)
     tolerance: float = TOLERANCE
@@ -74,6 +75,7 @@ def validate_settings(s: PlanSettings) -> None:
                          f"{','.join(f'{d:g}' for d in s.strokes_mm)}")
     positive("--vmax-mm-s", s.vmax_mm_s)
     positive("spacing_sigma", s.spacing_sigma)
+    positive("large_spacing_sigma", s.large_spacing_sigma)
     positive("--over-weight", s.over_weight)
     if not (isinstance(s.time_weight, (int, float)) and math.isfinite(s.time_weight) and s.time_weight >= 0):
         raise InputError(f"--time-weight must be a finite number >= 0, not {s.time_weight!r}")
@@ -230,10 +232,11 @@ def _plan_lsq(target: Target, strokes: list[Stroke], s: PlanSettings, progress: 
     ppm = target.px_per_mm
     mask = region_mask(target.intensity, s.tolerance, None)
     paths = []
-    for k, stroke in enumerate(strokes):
+    spacings = [s.large_spacing_sigma] * (len(strokes) - 1) + [s.spacing_sigma]
+    for k, (stroke, spacing) in enumerate(zip(strokes, spacings)):
         if progress:
             progress(f"paths {stroke.diameter_mm:g} mm", 0.02 * k / len(strokes))
-        paths.append(raster_paths(mask, s.spacing_sigma * stroke.sigma_mm * ppm, s.step_px))
+        paths.append(raster_paths(mask, spacing * stroke.sigma_mm * ppm, s.step_px))
 
     def solver_progress(f: float) -> None:
         if progress:
@@ -243,9 +246,9 @@ def _plan_lsq(target: Target, strokes: list[Stroke], s: PlanSettings, progress: 
     dwells, ons, record = solve_lsq(target.intensity, [tp.xy for tp in paths], [tp.step_lengths() for tp in paths],
                                     strokes, ppm, s.vmax_mm_s * ppm, settings, progress=solver_progress)
     layers = []
-    for stroke, tp, dwell, on in zip(strokes, paths, dwells, ons):
+    for stroke, tp, dwell, on, spacing in zip(strokes, paths, dwells, ons, spacings):
         kept, order = tp.keep(on)
-        spacing_mm = s.spacing_sigma * stroke.sigma_mm
+        spacing_mm = spacing * stroke.sigma_mm
         threshold = max(min_fill(stroke.ink_rate, spacing_mm, s.vmax_mm_s), s.tolerance)
         parts = [kept] if len(kept) else []
         layers.append(Layer(stroke, _to_mm(parts, ppm), _frozen([dwell[order]] if parts else []), len(parts),
