@@ -123,7 +123,8 @@ def test_post_and_verify_on_the_wall_folder(wall, tmp_path, capsys):
     j = tmp_path / "w"
     shutil.copytree(wall, j)
     code, _, err = run(capsys, "post", j, "--target", "ur_script", "-q")
-    assert code == 0 and err == ""
+    # advisories only (short moves for the UR's 8 ms servo cycle), one line per station, no error
+    assert code == 0 and all(line.startswith("paintcam: warning: station 0") for line in err.splitlines())
     for k in (1, 2, 3):
         assert (j / "stations" / f"{k:02d}" / "programs" / "ur_script" / f"w_{k:02d}.script").is_file()
     assert set(_report(j)["stations"][0]["programs"]) == {"gcode", "ur_script"}
