@@ -156,15 +156,28 @@ class _Joint:
         return 0.5 * float(np.add.reduce((slope * r).ravel(), dtype=np.float64)) + float(self.linear @ x)
 
     def line_minimum(self, r: np.ndarray, q: np.ndarray, d: np.ndarray) -> float:
-        """argmin over [0, 1] of f(x + lam d), where ``q = A d``: safeguarded Newton on the piecewise quadratic."""
-        lam, z = 0.0, r
-        wq = q * self.area
-        wqq = wq * q
+        """argmin over [0, 1] of f(x + lam d), where ``q = A d``: safeguarded Newton on the piecewise quadratic.
+
+        Along the segment the residual ``z = r + lam q`` is linear in ``lam``, so only the pixels with
+        ``r > 0`` or ``r + q > 0`` can be over-painted somewhere on it; the weight-1 part of the sums is
+        taken once over the whole grid and the over-paint part over those pixels alone.
+        """
+        def total(v: np.ndarray) -> float:
+            return float(np.add.reduce(v.ravel(), dtype=np.float64))
+
+        area = float(self.area)
+        extra = float(self.over) - 1.0
+        rq, qq = total(r * q), total(q * q)
+        maybe = np.flatnonzero(np.maximum(r, r + q).ravel() > 0)
+        rm = r.ravel()[maybe].astype(np.float64)
+        qm = q.ravel()[maybe].astype(np.float64)
         slope_lin = float(self.linear @ d)
+        lam = 0.0
         for _ in range(6):
-            w = np.where(z > 0, self.over, np.float32(1.0))
-            d1 = float(np.add.reduce((w * z * wq).ravel(), dtype=np.float64)) + slope_lin
-            d2 = float(np.add.reduce((w * wqq).ravel(), dtype=np.float64))
+            pos = rm + lam * qm > 0
+            qp = qm[pos]
+            d1 = area * (rq + lam * qq + extra * float((rm[pos] + lam * qp) @ qp)) + slope_lin
+            d2 = area * (qq + extra * float(qp @ qp))
             if d2 <= 0:
                 break
             new = min(1.0, max(0.0, lam - d1 / d2))
@@ -172,7 +185,6 @@ class _Joint:
                 lam = new
                 break
             lam = new
-            z = r + np.float32(lam) * q
         return lam
 
 

@@ -56,17 +56,18 @@ class DepositOperator:
 
     def __init__(self, uv: np.ndarray, kernel: np.ndarray, shape: tuple[int, int]):
         self.uv, self.kernel, self.shape = uv, kernel, shape
-        self._m = splat_matrix(uv, shape)
+        # the splat in the kernel's precision: float32 halves the memory traffic of the solvers' inner loop
+        self._m = splat_matrix(uv, shape).astype(kernel.dtype)
         self._mt = self._m.T.tocsr()
 
     def apply(self, dwell: np.ndarray) -> np.ndarray:
         """Deposit (grid of ``shape``, in the kernel's precision) of ``dwell`` (s) at every point."""
-        grid = (self._m @ np.asarray(dwell, dtype=np.float64)).reshape(self.shape)
+        grid = (self._m @ np.asarray(dwell, dtype=self.kernel.dtype)).reshape(self.shape)
         return convolve(grid, self.kernel)
 
     def adjoint(self, grid: np.ndarray) -> np.ndarray:
-        """``A^T``: sensitivity of ``sum(grid * apply(t))`` to every dwell."""
-        return self._mt @ convolve(grid, self.kernel).ravel().astype(np.float64)
+        """``A^T``: sensitivity of ``sum(grid * apply(t))`` to every dwell (float64)."""
+        return (self._mt @ convolve(grid, self.kernel).ravel()).astype(np.float64)
 
     def reach(self) -> np.ndarray:
         """Bool grid of every pixel some point's stroke reaches (the path dilated by the stroke)."""
