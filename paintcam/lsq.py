@@ -20,7 +20,10 @@ floor, warm-started.
 
 Solver: projected L-BFGS on Jacobi-scaled variables, with an exact line search (``f`` is convex, a
 piecewise quadratic plus a linear term, along any line; a few safeguarded Newton steps find its minimum).
-Stopping rule: ``max_iterations`` for the free solve and half as many for the floored one, or an iteration
+Stopping rule: ``max(max_iterations, iterations_per_layer * layers)`` for the free solve and half as many
+for the floored one (each layer adds a block of variables coupled to every other layer's, and a schedule
+of seven layers converges to a plan 5 % faster and 3 % closer to the target with 300 free iterations than
+with 150: docs/benchmarks.md), or an iteration
 that lowers ``f`` by less than ``ftol`` of itself.
 
 Matrix-free: ``A_k t`` splats the dwells and convolves them with the stroke
@@ -49,7 +52,8 @@ class LsqSettings:
     over_weight: float = 80.0        # weight of over-paint relative to under-paint
     time_weight: float = 0.1         # price of a second of paint time (mm^2 of squared intensity error)
     switch_off: float = 0.5          # a point whose best dwell is below this fraction of its floor goes off
-    max_iterations: int = 150        # free solve (the floored re-solve gets half)
+    max_iterations: int = 150        # free solve, at least (the floored re-solve gets half)
+    iterations_per_layer: int = 50   # free solve, per layer, when that is more
     ftol: float = 1e-9               # stop when an iteration lowers f by less than this fraction
     memory: int = 6                  # L-BFGS correction pairs
     coarse_sigma_px: float = 3.0     # strokes wider than 2x this (in px per sigma) use a coarser grid
@@ -279,7 +283,8 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
         return [np.zeros(0) for _ in uvs], [np.zeros(0, bool) for _ in uvs], record
     factors = tuple(coarse_factor(st, px_per_mm, s) for st in strokes)
     record.coarse_factors = factors
-    total = s.max_iterations + max(1, s.max_iterations // 2)
+    free_iterations = max(s.max_iterations, s.iterations_per_layer * len(strokes))
+    total = free_iterations + max(1, free_iterations // 2)
     done = [0]
 
     def tick() -> None:
@@ -291,7 +296,7 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     problem = _Joint(target, [LayerOperator(uv, st, px_per_mm, target.shape, m)
                               for uv, st, m in zip(uvs, strokes, factors)], px_per_mm, s)
     x = _minimise(problem, floor / problem.scale, np.zeros_like(floor), np.full_like(floor, np.inf),
-                  s.max_iterations, s, record, tick)
+                  free_iterations, s, record, tick)
     t = x * problem.scale
     on = (t >= s.switch_off * floor) & (t > 0.0)  # a point with no length and no dwell is off too
     # floored solve on the canvas grid itself: over-paint is decided within a gray level, closer than the
@@ -302,8 +307,8 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     scale = problem.scale
     lower = np.where(on, floor / scale, 0.0)
     upper = np.where(on, np.inf, 0.0)
-    done[0] = s.max_iterations
-    x = _minimise(problem, np.maximum(t / scale, lower), lower, upper, max(1, s.max_iterations // 2), s, record,
+    done[0] = free_iterations
+    x = _minimise(problem, np.maximum(t / scale, lower), lower, upper, max(1, free_iterations // 2), s, record,
                   tick)
     dwell = np.where(on, np.maximum(x * scale, floor), 0.0)  # exact floor despite rounding
     record.switched_off = int((~on).sum())

@@ -50,7 +50,7 @@ class PlanSettings:
     strategy: str = "layered"
     solver: str = "lsq"
     spacing_sigma: float = 1.5      # ring / line spacing, in sigmas of the layer's stroke
-    large_spacing_sigma: float = 1.5   # lsq: line spacing of every layer but the finest, in its sigmas
+    large_spacing_sigma: float = 0.75  # lsq: line spacing of every layer but the finest, in its sigmas
     max_passes: int | None = None   # sub-iterations per layer; None: the solver's own (PASSES)
     step_px: float = 1.0            # path points at most this far apart (canvas pixels)
     tolerance: float = TOLERANCE

@@ -172,6 +172,21 @@ def violation(c: Candidate, rmse_bound: float, over_bound: float | None) -> str 
     return None
 
 
+def _inside(lo: float, hi: float, c_lo: Candidate, c_hi: Candidate, broken: str, rmse_bound: float) -> float:
+    """A time weight in the bracket (``lo`` feasible, ``hi`` breaking ``broken``).
+
+    When ``hi`` breaks the RMSE bound, RMSE is interpolated linearly in log time weight between the ends
+    (it grows smoothly with it), aiming 90 % of the way from ``lo``'s RMSE to the bound (a plan just inside
+    is worth more than one just outside), kept within 15-85 % of the bracket. The over-paint fraction is a
+    count of pixels crossing a gray level, too noisy to interpolate (astronaut, 81/27/9: 1.21 x the
+    raster's at time weight 0.123, 1.16 x at 0.127), so that bracket is halved in log scale.
+    """
+    if broken != "rmse" or c_hi.rmse <= c_lo.rmse:
+        return math.sqrt(lo * hi)
+    frac = min(0.85, max(0.15, 0.9 * (rmse_bound - c_lo.rmse) / (c_hi.rmse - c_lo.rmse)))
+    return lo * (hi / lo) ** frac
+
+
 def search_weights(run: Callable[[PlanSettings], tuple[Plan, Candidate]], base: PlanSettings, rmse_bound: float,
                    over_bound: float | None, max_plans: int = 12
                    ) -> tuple[tuple[Plan, Candidate] | None, list[Candidate]]:
@@ -188,7 +203,9 @@ def search_weights(run: Callable[[PlanSettings], tuple[Plan, Candidate]], base: 
       plan is feasible or over-paint alone fails;
     - a feasible plan raises the time weight (by :data:`TIME_UP`, at most 4 times) until one is not;
     - after the first bracket, both steps are the last bracket's width instead;
-    - a bracket (feasible, infeasible) is halved twice in log scale. If the over-paint bound stopped the
+    - a bracket (feasible, infeasible) is narrowed twice: where the RMSE reaches 90 % of the way to its
+      bound, interpolated in log time weight, if the infeasible end breaks the RMSE bound, else halved in
+      log scale (:func:`_inside`). If the over-paint bound stopped the
       time weight, the search goes on from the bracket's infeasible end at an over-paint weight raised as
       above; otherwise it ends (a heavier over-paint weight only costs RMSE).
 
@@ -253,7 +270,7 @@ def search_weights(run: Callable[[PlanSettings], tuple[Plan, Candidate]], base: 
                     break
         if lo is not None and hi is not None:
             for _ in range(2):
-                mid = math.sqrt(lo * hi)
+                mid = _inside(lo, hi, tried[key(lo, ow)], tried[key(hi, ow)], stop, rmse_bound)
                 v = at(mid, ow)
                 if v is None:
                     break

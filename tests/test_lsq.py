@@ -160,3 +160,14 @@ def test_joint_layers_put_the_smooth_part_into_the_big_stroke():
     assert rmse(joint) < max(1.5 * rmse(fine), 3 / 255)
     # the big stroke lays most of the ink
     assert dwells[0].sum() * big.ink_rate > 3 * dwells[1].sum() * small.ink_rate
+
+
+def test_more_layers_get_more_iterations():
+    """The free solve runs iterations_per_layer per layer (at least max_iterations); the floored one half."""
+    iti, tp = case()
+    ds = tp.step_lengths()
+    s = LsqSettings(max_iterations=4, iterations_per_layer=3, ftol=0.0)
+    _, _, one = solve_lsq(iti, [tp.xy], [ds], [STROKE], 1.0, 1000.0, s)
+    _, _, three = solve_lsq(iti, [tp.xy] * 3, [ds] * 3, [STROKE] * 3, 1.0, 1000.0, s)
+    assert one.iterations == [4, 2]
+    assert three.iterations == [9, 4]

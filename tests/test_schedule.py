@@ -151,6 +151,9 @@ def test_weight_search_stops_at_the_rmse_bound_and_keeps_to_its_budget():
     best, tried = search_weights(_model(calls), PlanSettings(time_weight=0.1), 0.05 * 1.3, None, max_plans=20)
     assert {ow for _, ow in calls} == {80.0}
     assert best[1].rmse <= 0.05 * 1.3 and best[1].time_weight > 0.1   # went up from 0.1
+    # the bracket is narrowed towards the bound (here at time weight 0.25), not just halved: within 2 %
+    # of it after the bracketing (0.16 feasible, 0.256 not) and two steps; halving gave 0.228
+    assert 0.245 <= best[1].time_weight <= 0.25
     calls.clear()
     search_weights(_model(calls), PlanSettings(time_weight=0.1), 0.05 * 1.0001, 1e-9, max_plans=4)
     assert len(calls) == 4                                   # nothing feasible: stops at the budget
