@@ -9,7 +9,8 @@ Per picture: the raster at 9 mm (lsq, the reference: time weight 0, the best pic
 same raster at the default time weight (for comparison), layered 81/27/9 with the paper's solver and with
 lsq, and --strokes-mm auto over 9-81 mm (with every schedule it planned: the paint-time/RMSE front); then
 81/27/9 and auto with the lsq weights searched for the fastest plan within the issue's quality bars
-(--quality 1.12 --max-overpaint 1.2; every plan the search made is a front row). Ratios and the figures
+(--quality 1.12 --max-overpaint 1.2 --max-ssim-drop 0.03; every plan the search made is a front row; the
+81/27/9 search with --lsq-iterations 100, twice the default solver budget). Ratios and the figures
 in brackets are against the reference raster of the same picture. --runs picks strategies.
 """
 
@@ -33,8 +34,13 @@ LARGEST = load_profile("paper-2015").stroke_for_diameter(81.0)
 PICTURES = [ROOT / "samples" / n for n in ("cameraman.png", "astronaut.png", "coffee.png", "chelsea.png")]
 
 
-# the issue's quality bars as the requirement of the weight search: RMSE <= 1.12 x and over-paint <= 1.2 x the raster's
-BOUNDS = ["--quality", "1.12", "--max-overpaint", "1.2"]
+# the issue's quality bars as the requirement of the weight search: RMSE <= 1.12 x and over-paint <= 1.2 x the
+# raster's, SSIM >= the raster's - 0.03
+BOUNDS = ["--quality", "1.12", "--max-overpaint", "1.2", "--max-ssim-drop", "0.03"]
+# the 81/27/9 search spends twice the default solver iterations per plan (3 layers: 300 + 150): on the astronaut
+# at time weight 0.123, over-paint weight 113, 150 + 75 gave 0.172 of the raster's time at RMSE 1.115 x and
+# over-paint 1.18 x, 300 + 150 0.166 at 1.093 x and 1.14 x (the 800^2 plan 14 s -> 29 s)
+SEARCH_ITERATIONS = ["--lsq-iterations", "100"]
 
 
 def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[str]) -> dict:
@@ -43,7 +49,7 @@ def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[s
     elif strategy == "auto-search":  # every schedule's lsq weights searched within BOUNDS
         strokes = ["--strokes-mm", "auto", "--stroke-range-mm", "9,81", *BOUNDS]
     elif strategy == "layered-search":  # 81/27/9 with the lsq weights searched within BOUNDS
-        strokes = ["--strokes-mm", "81,27,9", *BOUNDS]
+        strokes = ["--strokes-mm", "81,27,9", *BOUNDS, *SEARCH_ITERATIONS]
     elif strategy == "raster":  # the reference: the best picture a raster gives (paintcam.planner.reference_raster)
         strokes = ["--strokes-mm", "9", "--strategy", "raster", "--time-weight", "0"]
     elif strategy == "raster-priced":  # the raster with the default price on paint time, for comparison

@@ -105,6 +105,10 @@ _PLAN_OPTIONS = [
                   help="The largest over-paint fraction allowed (pixels more than one gray level above the "
                        "target), as a multiple of the raster's: searches --time-weight and --over-weight per "
                        "schedule for the fastest plan within it and --quality (about 5-12 plans each)."),
+    click.option("--max-ssim-drop", type=float, default=None,
+                  help="The largest drop of SSIM (structural similarity to the target, 1 = the same structure) "
+                       "allowed below the raster's, as an SSIM difference such as 0.03: searches the weights "
+                       "like --max-overpaint, within --quality too."),
     click.option("--vmax-mm-s", type=float, default=1000.0, show_default=True,
                   help="Speed limit of the gun along the path, mm/s. Sets the shortest dwell per point."),
     click.option("--strategy", type=click.Choice(STRATEGIES), default="layered", show_default=True,
@@ -125,6 +129,10 @@ _PLAN_OPTIONS = [
     click.option("--over-weight", type=float, default=PlanSettings.over_weight, show_default=True,
                   help="--solver lsq: how much more a unit of over-paint costs than a unit of under-paint (paint "
                        "cannot be taken off). Higher: less over-paint, more under-paint and paint time."),
+    click.option("--lsq-iterations", type=int, default=PlanSettings.lsq_iterations, show_default=True,
+                  help="--solver lsq: L-BFGS iterations per layer for the solve without the speed floor (at "
+                       "least three layers' worth; the solve with the floor gets half). More: closer to the "
+                       "optimum (less paint time at the same quality), compute about in proportion."),
     click.option("--compare-raster", is_flag=True,
                   help="Also plan the raster baseline and report the paint-time ratio (doubles the work)."),
     click.option("--cell", "cell", type=click.Path(path_type=Path, dir_okay=False), default=None,
@@ -157,8 +165,9 @@ def _plan_options(f):
 
 
 def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None, max_overpaint: float | None,
+                    max_ssim_drop: float | None,
                     vmax_mm_s: float, strategy: str, solver: str, max_passes: int | None, time_weight: float,
-                    over_weight: float, valve_delay_s: float,
+                    over_weight: float, lsq_iterations: int, valve_delay_s: float,
                     loop_iterations: int | None, station_width_mm: float | None, station_overlap_mm: float | None,
                     no_motion: bool = False, **rest) -> dict:
     """The keyword arguments of :func:`paintcam.job.plan_job` from the plan options."""
@@ -183,20 +192,25 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
             raise click.BadParameter(f"expected two diameters, smallest first, such as 9,81, not '{stroke_range_mm}'",
                                      param_hint="'--stroke-range-mm'")
         auto = AutoSettings(range_mm=(lo_hi[0], lo_hi[1]), quality=AutoSettings.quality if quality is None else quality,
-                            overpaint=max_overpaint, search=max_overpaint is not None)
+                            overpaint=max_overpaint, ssim_drop=max_ssim_drop,
+                            search=max_overpaint is not None or max_ssim_drop is not None)
         strokes = PlanSettings.strokes_mm
     else:
         strokes = _parse_strokes(strokes_mm)
-        if quality is not None or max_overpaint is not None:
-            hint = "'--quality'" if quality is not None else "'--max-overpaint'"
+        searched = {"--quality": quality, "--max-overpaint": max_overpaint, "--max-ssim-drop": max_ssim_drop}
+        given = [name for name, value in searched.items() if value is not None]
+        if given:
+            hint = f"'{given[0]}'"
             if strategy == "raster" or len(strokes) < 2:
                 raise click.BadParameter("searches a layered plan's weights: give at least two diameters, "
                                          "without --strategy raster", param_hint=hint)
             auto = AutoSettings(range_mm=(min(strokes), max(strokes)),
                                 quality=AutoSettings.quality if quality is None else quality,
-                                overpaint=max_overpaint, search=True, schedules=(strokes,))
+                                overpaint=max_overpaint, ssim_drop=max_ssim_drop, search=True,
+                                schedules=(strokes,))
     settings = PlanSettings(strokes_mm=strokes, vmax_mm_s=vmax_mm_s, strategy=strategy,
-                            solver=solver, max_passes=max_passes, time_weight=time_weight, over_weight=over_weight)
+                            solver=solver, max_passes=max_passes, time_weight=time_weight, over_weight=over_weight,
+                            lsq_iterations=lsq_iterations)
     return dict(settings=settings, auto=auto, motion=MotionOptions(not no_motion, valve_delay_s, loop_iterations),
                 stations=stations, **rest)
 
@@ -212,8 +226,8 @@ def plan_cmd(image: Path, out_dir: Path, quiet: bool, **options) -> None:
     Writes to the job folder: report.json (paint time in s, quality, per-layer figures), plan.npz (paths
     in mm, dwell in s per point; see docs/plan-format.md), target.png (16-bit, value/65535 = target
     intensity), preview.png (the simulated canvas), canvas_layerN.png, paths_layerN.png, layers.png
-    and speed_profile.png; with --strokes-mm auto, --quality or --max-overpaint also front.png (paint time
-    against RMSE and over-paint of every plan tried);
+    and speed_profile.png; with --strokes-mm auto, --quality, --max-overpaint or --max-ssim-drop also
+    front.png (paint time against RMSE, over-paint and SSIM of every plan tried);
     with the motion stage motion.npz, executed.png (and reach.png for a robot cell).
 
     With --station-width-mm: one such job per station under stations/01/, 02/ ..., and in the job folder
@@ -253,6 +267,8 @@ def _summary(report: dict, out_dir: Path) -> None:
         bounds = f"RMSE bound {sched['rmse_bound']:.4f}"
         if sched.get("overpaint_bound") is not None:
             bounds += f", over-paint bound {100 * sched['overpaint_bound']:.2f} %"
+        if sched.get("ssim_bound") is not None:
+            bounds += f", SSIM floor {sched['ssim_bound']:.4f}"
         console.print(f"{'chose' if sched['met'] else 'closest to the bounds:'} "
                       f"{'/'.join(f'{d:g}' for d in sched['chosen'])} mm{weight} of "
                       f"{len(sched['candidates'])} plans ({bounds}); see front.png")

@@ -110,10 +110,13 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
             if choice.overpaint_bound is not None:
                 bounds += (f" and over-paint {choice.overpaint:g} x the raster's "
                            f"({100 * choice.overpaint_bound:.2f} %)")
+            if choice.ssim_floor is not None:
+                bounds += f" and SSIM at least {choice.ssim_floor:.4f} (the raster's - {choice.ssim_drop:g})"
             messages.append(
                 f"no plan reached {bounds}; kept the closest, {choice.chosen.label} (mm @ time weight; RMSE "
-                f"{choice.chosen.rmse:.4f}, over-paint {100 * choice.chosen.overpaint_fraction:.2f} %); raise "
-                f"--quality or --max-overpaint, or widen --stroke-range-mm")
+                f"{choice.chosen.rmse:.4f}, SSIM {choice.chosen.ssim:.4f}, over-paint "
+                f"{100 * choice.chosen.overpaint_fraction:.2f} %); raise --quality, --max-overpaint or "
+                f"--max-ssim-drop, or widen --stroke-range-mm")
     else:
         result = plan(target, profile, settings, progress=part(0.0, share))
         if compare_raster and settings.strategy != "raster":
@@ -175,7 +178,8 @@ def write_job(out_dir: str | Path, job: FinishedJob) -> dict[str, Any]:
 
         write_figure(out / "front.png", plots.front_figure(sch["candidates"], sch["raster"], sch["chosen"],
                                                            sch["rmse_bound"], sch["chosen_time_weight"],
-                                                           sch.get("chosen_over_weight"), sch.get("overpaint_bound")))
+                                                           sch.get("chosen_over_weight"), sch.get("overpaint_bound"),
+                                                           sch.get("ssim_bound")))
         files.append("front.png")
     report["files"] = sorted(files)
     report["compute_s"] = job.compute_s + (time.perf_counter() - t0)

@@ -24,7 +24,8 @@ Stopping rule: ``max(max_iterations, iterations_per_layer * layers)`` for the fr
 for the floored one (each layer adds a block of variables coupled to every other layer's, and a schedule
 of seven layers converges to a plan 5 % faster and 3 % closer to the target with 300 free iterations than
 with 150: docs/benchmarks.md), or an iteration
-that lowers ``f`` by less than ``ftol`` of itself.
+that lowers ``f`` by less than ``ftol`` of itself. ``--lsq-iterations N`` (``PlanSettings.lsq_iterations``)
+sets ``iterations_per_layer = N`` and ``max_iterations = 3 N``.
 
 Matrix-free: ``A_k t`` splats the dwells and convolves them with the stroke
 (:class:`paintcam.timing.DepositOperator`); ``A_k^T`` is the adjoint. Multi-resolution: a stroke wider than

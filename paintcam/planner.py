@@ -58,6 +58,8 @@ class PlanSettings:
     over_weight: float = LsqSettings.over_weight   # lsq solver: weight of over-paint against under-paint
     time_weight: float = LsqSettings.time_weight   # lsq solver: price of a second of paint time (mm^2 of
                                                    # squared intensity error); higher is faster and coarser
+    lsq_iterations: int = LsqSettings.iterations_per_layer  # lsq solver: free iterations per layer (at least
+                                                   # three layers' worth; the floored re-solve gets half)
 
 
 def validate_settings(s: PlanSettings) -> None:
@@ -86,15 +88,19 @@ def validate_settings(s: PlanSettings) -> None:
         raise InputError(f"--strategy must be one of {', '.join(STRATEGIES)}, not '{s.strategy}'")
     if s.solver not in SOLVERS:
         raise InputError(f"--solver must be one of {', '.join(SOLVERS)}, not '{s.solver}'")
+    if not (isinstance(s.lsq_iterations, int) and 1 <= s.lsq_iterations <= 10_000):
+        raise InputError(f"--lsq-iterations must be a whole number from 1 to 10000, not {s.lsq_iterations!r}")
     if (s.max_passes is not None and s.max_passes < 1) or s.max_refinements < 0:
         raise InputError("max_passes must be >= 1 and max_refinements >= 0")
 
 
 def reference_raster(settings: PlanSettings, diameter_mm: float | None = None) -> PlanSettings:
     """The raster baseline that layered plans are measured against: serpentine lines at the smallest stroke
-    (or ``diameter_mm``), painted for the best picture it can give (lsq: no price on paint time)."""
+    (or ``diameter_mm``), painted for the best picture it can give (lsq: no price on paint time), at the
+    default iterations (the same reference whatever ``lsq_iterations`` the layered plans get)."""
     d = settings.strokes_mm[-1] if diameter_mm is None else diameter_mm
-    return replace(settings, strategy="raster", strokes_mm=(d,), time_weight=0.0)
+    return replace(settings, strategy="raster", strokes_mm=(d,), time_weight=0.0,
+                   lsq_iterations=PlanSettings.lsq_iterations)
 
 
 @dataclass(frozen=True)
@@ -242,7 +248,8 @@ def _plan_lsq(target: Target, strokes: list[Stroke], s: PlanSettings, progress: 
         if progress:
             progress(f"solving {len(strokes)} layer(s) together", 0.02 + 0.98 * f)
 
-    settings = LsqSettings(over_weight=s.over_weight, time_weight=s.time_weight)
+    settings = LsqSettings(over_weight=s.over_weight, time_weight=s.time_weight,
+                           max_iterations=3 * s.lsq_iterations, iterations_per_layer=s.lsq_iterations)
     dwells, ons, record = solve_lsq(target.intensity, [tp.xy for tp in paths], [tp.step_lengths() for tp in paths],
                                     strokes, ppm, s.vmax_mm_s * ppm, settings, progress=solver_progress)
     layers = []

@@ -119,9 +119,10 @@ def speed_figure(plan: Plan, excerpt_m: float = 2.0):
 
 def front_figure(candidates: list[dict], raster: dict, chosen: list[float], rmse_bound: float,
                  chosen_time_weight: float | None = None, chosen_over_weight: float | None = None,
-                 overpaint_bound: float | None = None):
+                 overpaint_bound: float | None = None, ssim_bound: float | None = None):
     """Paint time against RMSE of every plan ``--strokes-mm auto`` (or the weight search) made, with the raster
-    and the bound; with ``overpaint_bound``, a second panel of paint time against the over-paint fraction.
+    and the bound; with ``overpaint_bound``, a panel of paint time against the over-paint fraction, and with
+    ``ssim_bound`` (the SSIM floor), one against the SSIM.
 
     ``candidates``, ``raster``: dicts with ``strokes_mm``, ``paint_time_s``, ``rmse``, ``overpaint_fraction``
     and the weights (``Candidate.as_dict``).
@@ -130,7 +131,10 @@ def front_figure(candidates: list[dict], raster: dict, chosen: list[float], rmse
     if overpaint_bound is not None:
         panels.append(("overpaint_fraction", "over-paint (% of pixels > target + 1/255)", 100.0, overpaint_bound,
                        "over-paint bound (--max-overpaint)"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(7 * len(panels), 4.4), dpi=110, squeeze=False)
+    if ssim_bound is not None:
+        panels.append(("ssim", "SSIM of the simulated canvas (1 = the target's structure)", 1.0, ssim_bound,
+                       "SSIM floor (--max-ssim-drop)"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.4), dpi=110, squeeze=False)
     t = np.array([c["paint_time_s"] for c in candidates]) / 3600.0
     for ax, (key, ylabel, scale, bound, bound_label) in zip(axes[0], panels):
         e = np.array([c[key] for c in candidates]) * scale

@@ -15,12 +15,13 @@ under-paint. The trade-off depends on the picture, so this module plans it rathe
    against 85 s with two workers). ``workers=2`` runs two worker processes, for machines with the memory
    bandwidth to gain from it.
 3. The choice is the fastest candidate whose RMSE is at most ``quality`` times the raster's (and, with
-   ``overpaint``, whose over-paint fraction is at most that many times the raster's). If none is, the one
-   closest to the bounds (the least largest ratio to them), with a message saying so.
+   ``overpaint``, whose over-paint fraction is at most that many times the raster's; with ``ssim_drop``,
+   whose SSIM is at most that much below the raster's). If none is, the one closest to the bounds (the
+   least largest ratio to them), with a message saying so.
 
-**Weight search** (``search=True``; the command line turns it on with ``--max-overpaint``, or with
-``--quality`` on fixed strokes): instead of fixed multiples, each schedule's time weight and over-paint
-weight are searched for the fastest plan within both bounds (:func:`search_weights`). One pair of weights
+**Weight search** (``search=True``; the command line turns it on with ``--max-overpaint`` or
+``--max-ssim-drop``, or with ``--quality`` on fixed strokes): instead of fixed multiples, each schedule's time weight and over-paint
+weight are searched for the fastest plan within the bounds (:func:`search_weights`). One pair of weights
 does not suit every picture: on a smooth one (chelsea) the default price of paint time leaves RMSE on the
 table and its over-paint is speckle that a heavier over-paint weight removes; on a textured one (the
 astronaut) the same weights are about right (docs/benchmarks.md).
@@ -61,6 +62,7 @@ class AutoSettings:
     search: bool = False                          # search the lsq weights per schedule (search_weights)
     schedules: tuple[tuple[float, ...], ...] | None = None  # None: geometric over range_mm, one per count
     max_plans: int = 12                           # weight search: plans per schedule at most
+    ssim_drop: float | None = None                # largest SSIM drop allowed below the raster's
 
 
 @dataclass(frozen=True)
@@ -98,14 +100,20 @@ class Choice:
     quality: float
     met: bool
     overpaint: float | None = None
+    ssim_drop: float | None = None
 
     @property
     def overpaint_bound(self) -> float | None:
         return None if self.overpaint is None else self.overpaint * self.raster.overpaint_fraction
 
+    @property
+    def ssim_floor(self) -> float | None:
+        return None if self.ssim_drop is None else self.raster.ssim - self.ssim_drop
+
     def as_dict(self) -> dict:
         return {"quality": self.quality, "rmse_bound": self.quality * self.raster.rmse, "met": self.met,
                 "overpaint": self.overpaint, "overpaint_bound": self.overpaint_bound,
+                "ssim_drop": self.ssim_drop, "ssim_bound": self.ssim_floor,
                 "chosen": list(self.chosen.strokes_mm), "chosen_time_weight": self.chosen.time_weight,
                 "chosen_over_weight": self.chosen.over_weight, "raster": self.raster.as_dict(),
                 "candidates": [c.as_dict() for c in self.candidates]}
@@ -123,6 +131,9 @@ def validate_auto(a: AutoSettings, profile: SprayProfile) -> None:
     if a.overpaint is not None and not (math.isfinite(a.overpaint) and a.overpaint > 0):
         raise InputError(f"--max-overpaint must be a positive multiple of the raster's over-paint fraction, "
                          f"not {a.overpaint!r}")
+    if a.ssim_drop is not None and not (math.isfinite(a.ssim_drop) and 0 <= a.ssim_drop < 1):
+        raise InputError(f"--max-ssim-drop must be an SSIM difference from 0 to below 1 (such as 0.03), "
+                         f"not {a.ssim_drop!r}")
     if a.max_plans < 1:
         raise InputError(f"the weight search needs at least 1 plan per schedule, not {a.max_plans}")
     if not a.time_weights or not all(math.isfinite(m) and m >= 0 for m in a.time_weights):
@@ -163,48 +174,61 @@ MIN_TIME_WEIGHT = 1e-3
 MAX_LEVELS = 6                 # weight search: over-paint weights tried per schedule at most
 
 
-def violation(c: Candidate, rmse_bound: float, over_bound: float | None) -> str | None:
-    """The first bound ``c`` breaks ('rmse' or 'over-paint'), or None."""
+def violation(c: Candidate, rmse_bound: float, over_bound: float | None,
+              ssim_floor: float | None = None) -> str | None:
+    """The first bound ``c`` breaks ('rmse', 'ssim' or 'over-paint'), or None."""
     if c.rmse > rmse_bound:
         return "rmse"
+    if ssim_floor is not None and c.ssim < ssim_floor:
+        return "ssim"
     if over_bound is not None and c.overpaint_fraction > over_bound:
         return "over-paint"
     return None
 
 
-def _inside(lo: float, hi: float, c_lo: Candidate, c_hi: Candidate, broken: str, rmse_bound: float) -> float:
+def _inside(lo: float, hi: float, c_lo: Candidate, c_hi: Candidate, broken: str, rmse_bound: float,
+            ssim_floor: float | None = None) -> float:
     """A time weight in the bracket (``lo`` feasible, ``hi`` breaking ``broken``).
 
-    When ``hi`` breaks the RMSE bound, RMSE is interpolated linearly in log time weight between the ends
-    (it grows smoothly with it), aiming 90 % of the way from ``lo``'s RMSE to the bound (a plan just inside
-    is worth more than one just outside), kept within 15-85 % of the bracket. The over-paint fraction is a
-    count of pixels crossing a gray level, too noisy to interpolate (astronaut, 81/27/9: 1.21 x the
-    raster's at time weight 0.123, 1.16 x at 0.127), so that bracket is halved in log scale.
+    When ``hi`` breaks the RMSE bound or the SSIM floor, RMSE and SSIM are interpolated linearly in log
+    time weight between the ends (they move smoothly with it), aiming 90 % of the way from ``lo``'s value
+    to the first bound reached (a plan just inside is worth more than one just outside), kept within 15-85 %
+    of the bracket. The over-paint fraction is a count of pixels crossing a gray level, too noisy to
+    interpolate (astronaut, 81/27/9: 1.21 x the raster's at time weight 0.123, 1.16 x at 0.127), so that
+    bracket is halved in log scale.
     """
-    if broken != "rmse" or c_hi.rmse <= c_lo.rmse:
+    if broken == "over-paint":
         return math.sqrt(lo * hi)
-    frac = min(0.85, max(0.15, 0.9 * (rmse_bound - c_lo.rmse) / (c_hi.rmse - c_lo.rmse)))
-    return lo * (hi / lo) ** frac
+    # (value at lo, value at hi, bound), signed so that the value grows with the time weight
+    measures = [(c_lo.rmse, c_hi.rmse, rmse_bound)]
+    if ssim_floor is not None:
+        measures.append((-c_lo.ssim, -c_hi.ssim, -ssim_floor))
+    fracs = [0.9 * (bound - v_lo) / (v_hi - v_lo) for v_lo, v_hi, bound in measures if v_hi > v_lo]
+    if not fracs:
+        return math.sqrt(lo * hi)
+    return lo * (hi / lo) ** min(0.85, max(0.15, min(fracs)))
 
 
 def search_weights(run: Callable[[PlanSettings], tuple[Plan, Candidate]], base: PlanSettings, rmse_bound: float,
-                   over_bound: float | None, max_plans: int = 12
+                   over_bound: float | None, max_plans: int = 12, ssim_floor: float | None = None
                    ) -> tuple[tuple[Plan, Candidate] | None, list[Candidate]]:
-    """The fastest plan of ``base``'s schedule within both bounds, over the lsq time and over-paint weights.
+    """The fastest plan of ``base``'s schedule within the bounds, over the lsq time and over-paint weights.
 
-    Paint time falls as the time weight rises, while RMSE and over-paint rise; a heavier over-paint weight
-    lowers the over-paint and raises the RMSE and the time. Starting from ``base``'s weights, at one
+    Paint time falls as the time weight rises, while RMSE and over-paint rise and SSIM falls; a heavier
+    over-paint weight lowers the over-paint and raises the RMSE and the time. A plan below ``ssim_floor``
+    is treated like one over the RMSE bound. Starting from ``base``'s weights, at one
     over-paint weight at a time (at most :data:`MAX_LEVELS`):
 
     - a plan over the over-paint bound raises the over-paint weight, by the factor the over-paint is over
       its bound (x 1.05, within :data:`OVER_STEP`; the over-paint fraction falls about in inverse proportion
       to the weight), up to :data:`OVER_CAP` times ``base.over_weight``, where it is treated as below;
-    - a plan over the RMSE bound lowers the time weight (by :data:`TIME_DOWN`, at most 3 times) until a
+    - a plan over the RMSE bound (or under the SSIM floor) lowers the time weight (by :data:`TIME_DOWN`, at most 3 times) until a
       plan is feasible or over-paint alone fails;
     - a feasible plan raises the time weight (by :data:`TIME_UP`, at most 4 times) until one is not;
     - after the first bracket, both steps are the last bracket's width instead;
     - a bracket (feasible, infeasible) is narrowed twice: where the RMSE reaches 90 % of the way to its
-      bound, interpolated in log time weight, if the infeasible end breaks the RMSE bound, else halved in
+      bound, interpolated in log time weight, if the infeasible end breaks the RMSE bound (likewise the
+      SSIM), else halved in
       log scale (:func:`_inside`). If the over-paint bound stopped the
       time weight, the search goes on from the bracket's infeasible end at an over-paint weight raised as
       above; otherwise it ends (a heavier over-paint weight only costs RMSE).
@@ -227,9 +251,9 @@ def search_weights(run: Callable[[PlanSettings], tuple[Plan, Candidate]], base: 
                 return None
             p, c = run(replace(base, time_weight=tw, over_weight=ow))
             tried[key(tw, ow)] = c
-            if violation(c, rmse_bound, over_bound) is None and (best is None or c.paint_time_s < best[1].paint_time_s):
+            if violation(c, rmse_bound, over_bound, ssim_floor) is None and (best is None or c.paint_time_s < best[1].paint_time_s):
                 best = (p, c)
-        return violation(tried[key(tw, ow)], rmse_bound, over_bound) or "ok"
+        return violation(tried[key(tw, ow)], rmse_bound, over_bound, ssim_floor) or "ok"
 
     def heavier(tw: float, ow: float) -> float:
         excess = tried[key(tw, ow)].overpaint_fraction / max(over_bound or 0.0, 1e-12)
@@ -270,7 +294,7 @@ def search_weights(run: Callable[[PlanSettings], tuple[Plan, Candidate]], base: 
                     break
         if lo is not None and hi is not None:
             for _ in range(2):
-                mid = _inside(lo, hi, tried[key(lo, ow)], tried[key(hi, ow)], stop, rmse_bound)
+                mid = _inside(lo, hi, tried[key(lo, ow)], tried[key(hi, ow)], stop, rmse_bound, ssim_floor)
                 v = at(mid, ow)
                 if v is None:
                     break
@@ -342,36 +366,43 @@ def _search_schedules(target: Target, profile: SprayProfile, settings: PlanSetti
     raster_plan, raster = run(reference_raster(settings, min(min(s) for s in schedules)))
     rmse_bound = auto.quality * raster.rmse
     over_bound = None if auto.overpaint is None else auto.overpaint * raster.overpaint_fraction
+    ssim_floor = None if auto.ssim_drop is None else raster.ssim - auto.ssim_drop
     found: list[tuple[Plan, Candidate]] = []
     candidates: list[Candidate] = []
     for strokes in schedules:
         best, tried = search_weights(run, replace(settings, strokes_mm=tuple(strokes)), rmse_bound, over_bound,
-                                     auto.max_plans)
+                                     auto.max_plans, ssim_floor)
         candidates += tried
         if best is not None:
             found.append(best)
     if found:
         best, met = min(found, key=lambda pc: pc[1].paint_time_s), True
     else:  # none within the bounds: re-plan the closest candidate (its plan was not kept)
-        k, met = pick(candidates, rmse_bound, over_bound)
+        k, met = pick(candidates, rmse_bound, over_bound, ssim_floor)
         c = candidates[k]
         best = (plan(target, profile, replace(settings, strokes_mm=c.strokes_mm, time_weight=c.time_weight,
                                               over_weight=c.over_weight)), c)
-    return Choice(best[0], best[1], tuple(candidates), raster, raster_plan, auto.quality, met, auto.overpaint)
+    return Choice(best[0], best[1], tuple(candidates), raster, raster_plan, auto.quality, met, auto.overpaint,
+                  auto.ssim_drop)
 
 
-def pick(candidates: list[Candidate], rmse_bound: float, over_bound: float | None = None) -> tuple[int, bool]:
+def pick(candidates: list[Candidate], rmse_bound: float, over_bound: float | None = None,
+         ssim_floor: float | None = None) -> tuple[int, bool]:
     """Index of the fastest candidate within the bounds, and True; else the closest one, and False.
 
-    Closest: the lowest RMSE without an over-paint bound; with one, the least ``max(rmse / rmse_bound,
-    over-paint / over_bound)``.
+    Closest: the lowest RMSE with the RMSE bound alone; else the least of the largest ratio to a bound:
+    ``rmse / rmse_bound``, ``over-paint / over_bound`` and ``(1 - ssim) / (1 - ssim_floor)``.
     """
-    within = [k for k, c in enumerate(candidates) if violation(c, rmse_bound, over_bound) is None]
+    within = [k for k, c in enumerate(candidates) if violation(c, rmse_bound, over_bound, ssim_floor) is None]
     if within:
         return min(within, key=lambda k: candidates[k].paint_time_s), True
 
     def excess(c: Candidate) -> float:
         e = c.rmse / rmse_bound
-        return e if over_bound is None else max(e, c.overpaint_fraction / max(over_bound, 1e-12))
+        if over_bound is not None:
+            e = max(e, c.overpaint_fraction / max(over_bound, 1e-12))
+        if ssim_floor is not None:
+            e = max(e, (1.0 - c.ssim) / max(1.0 - ssim_floor, 1e-12))
+        return e
 
     return min(range(len(candidates)), key=lambda k: excess(candidates[k])), False

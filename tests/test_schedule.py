@@ -167,6 +167,44 @@ def test_pick_with_an_overpaint_bound_takes_the_fastest_feasible_else_the_least_
     assert pick(c, 0.059, 0.011) == (0, False)  # none: the least max(RMSE / bound, over-paint / bound)
 
 
+def _ssim_model(calls):
+    """The stand-in planner of _model, with an SSIM that falls with the time weight: 0.95 - 0.2 tw."""
+    from paintcam.schedule import Candidate
+
+    base = _model(calls)
+
+    def run(s):
+        p, c = base(s)
+        return p, Candidate(c.strokes_mm, c.paint_time_s, c.rmse, 0.95 - 0.2 * s.time_weight,
+                            c.overpaint_fraction, c.time_weight, c.over_weight)
+    return run
+
+
+def test_weight_search_keeps_to_the_ssim_floor_and_narrows_towards_it():
+    from paintcam.schedule import search_weights, violation
+
+    calls = []
+    # RMSE alone would allow time weight 0.25 (see above); SSIM >= 0.91 allows 0.2
+    best, tried = search_weights(_ssim_model(calls), PlanSettings(time_weight=0.1), 0.05 * 1.3, None,
+                                 max_plans=20, ssim_floor=0.91)
+    assert best[1].ssim >= 0.91 and violation(best[1], 0.05 * 1.3, None, 0.91) is None
+    # interpolated towards the floor (not the RMSE bound, at 0.25): within 3 % of its time weight (0.2)
+    # after the bracketing (0.16 feasible, 0.256 not) and two steps (0.191, 0.199)
+    assert 0.194 <= best[1].time_weight <= 0.2
+    assert len(tried) == 5
+    assert violation(Candidate((9.0,), 1.0, 0.01, 0.90, 0.0), 1.0, None, 0.91) == "ssim"
+    assert violation(Candidate((9.0,), 1.0, 0.01, 0.90, 0.0), 1.0, None, None) is None
+
+
+def test_pick_with_an_ssim_floor_takes_the_fastest_feasible_else_the_least_excess():
+    c = [Candidate((81.0, 9.0), 100.0, 0.060, 0.90, 0.010), Candidate((81.0, 9.0), 50.0, 0.060, 0.80, 0.010),
+         Candidate((81.0, 9.0), 80.0, 0.064, 0.88, 0.010)]
+    assert pick(c, 0.065, None, 0.85) == (2, True)     # the fastest, 1, is under the floor
+    assert pick(c, 0.065, None, None) == (1, True)
+    # none within: the least max(RMSE / bound, (1 - SSIM) / (1 - floor)): 0 has 1.0 / 0.909, 2 has 1.0 / 1.09
+    assert pick(c, 0.060, None, 0.91) == (0, False)
+
+
 def test_cli_quality_on_fixed_strokes_searches_the_weights(tmp_path):
     import cv2
 
@@ -174,16 +212,18 @@ def test_cli_quality_on_fixed_strokes_searches_the_weights(tmp_path):
     cv2.imwrite(str(pic), (blob_picture() * 255).astype(np.uint8))
     out = tmp_path / "job"
     assert main(["plan", str(pic), "-o", str(out), "--strokes-mm", "32,16,8", "--quality", "1.15",
-                 "--max-overpaint", "2", "-q", "--no-motion"]) == 0
+                 "--max-overpaint", "2", "--max-ssim-drop", "0.05", "-q", "--no-motion"]) == 0
     report = json.loads((out / "report.json").read_text())
     s = report["schedule"]
     raster = s["raster"]
     assert s["met"] and s["rmse_bound"] == pytest.approx(1.15 * raster["rmse"])
+    assert s["ssim_bound"] == pytest.approx(raster["ssim"] - 0.05)
     assert report["quality"]["rmse"] <= s["rmse_bound"] * (1 + 1e-9)
     assert report["quality"]["overpaint_fraction"] <= s["overpaint_bound"] + 1e-12
+    assert report["quality"]["ssim"] >= s["ssim_bound"] - 1e-12
     assert len({(c["time_weight"], c["over_weight"]) for c in s["candidates"]}) == len(s["candidates"]) >= 3
     feasible = [c for c in s["candidates"] if c["rmse"] <= s["rmse_bound"] and
-                c["overpaint_fraction"] <= s["overpaint_bound"]]
+                c["overpaint_fraction"] <= s["overpaint_bound"] and c["ssim"] >= s["ssim_bound"]]
     assert report["paint_time_s"] == pytest.approx(min(c["paint_time_s"] for c in feasible))
     assert all(c["strokes_mm"] == [32.0, 16.0, 8.0] for c in s["candidates"])
     assert "front.png" in report["files"]
@@ -191,6 +231,9 @@ def test_cli_quality_on_fixed_strokes_searches_the_weights(tmp_path):
 
 @pytest.mark.parametrize("args, words", [
     (["--max-overpaint", "-1"], "--max-overpaint must be a positive"),
+    (["--max-ssim-drop", "nan"], "--max-ssim-drop must be an SSIM difference"),
+    (["--max-ssim-drop", "0.03", "--strategy", "raster", "--strokes-mm", "8"], "searches a layered plan's weights"),
+    (["--lsq-iterations", "0"], "--lsq-iterations must be a whole number from 1"),
     (["--quality", "1.1", "--strategy", "raster", "--strokes-mm", "8"], "searches a layered plan's weights"),
     (["--quality", "1.1", "--solver", "paper"], "search the lsq solver's weights"),
     (["--over-weight", "nan"], "--over-weight must be a positive finite number"),
@@ -205,3 +248,19 @@ def test_cli_bad_search_options_say_what_to_fix(tmp_path, capsys, args, words):
     err = capsys.readouterr().err
     assert words in err and "Traceback" not in err and len(err.strip().splitlines()) <= 3
     assert not out.exists()
+
+
+def test_lsq_iterations_set_the_solver_budget_and_leave_the_raster_reference_alone():
+    from paintcam.planner import plan, reference_raster
+
+    target = make_target(blob_picture(), 160.0, 1.0)
+    records = {}
+    for n in (2, 20):
+        p = plan(target, PROFILE, PlanSettings(strokes_mm=(32.0, 16.0, 8.0), vmax_mm_s=500.0, lsq_iterations=n))
+        records[n] = p.layers[0].solver_records[0]
+    # three layers: 3 n free iterations, half as many with the floor (unless f stops falling first)
+    assert records[2].iterations == [6, 3]
+    assert 30 < records[20].iterations[0] <= 60 and records[20].iterations[1] <= 30
+    assert records[20].objective[-1] < records[2].objective[-1]       # more iterations: closer to the optimum
+    ref = reference_raster(PlanSettings(lsq_iterations=200))
+    assert ref.lsq_iterations == PlanSettings.lsq_iterations and ref.strategy == "raster"
