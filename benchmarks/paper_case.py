@@ -11,7 +11,8 @@ lsq, and --strokes-mm auto over 9-81 mm (with every schedule it planned: the pai
 81/27/9 and auto with the lsq weights searched for the fastest plan within the issue's quality bars
 (--quality 1.12 --max-overpaint 1.2 --max-ssim-drop 0.03; every plan the search made is a front row; the
 81/27/9 search with --lsq-iterations 100, twice the default solver budget). Ratios and the figures
-in brackets are against the reference raster of the same picture. --runs picks strategies.
+in brackets are against the reference raster of the same picture; front-5 is the fastest seven-layer plan
+within 1.05 x the raster's RMSE (the front where it matches the raster within 5 %). --runs picks strategies.
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ BOUNDS = ["--quality", "1.12", "--max-overpaint", "1.2", "--max-ssim-drop", "0.0
 # at time weight 0.123, over-paint weight 113, 150 + 75 gave 0.172 of the raster's time at RMSE 1.115 x and
 # over-paint 1.18 x, 300 + 150 0.166 at 1.093 x and 1.14 x (the 800^2 plan 14 s -> 29 s)
 SEARCH_ITERATIONS = ["--lsq-iterations", "100"]
+# the seven-layer schedule of --strokes-mm auto over 9-81 mm (schedule.candidate_schedules)
+SEVEN = "81,56.2,38.9,27,18.7,13,9"
 
 
 def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[str]) -> dict:
@@ -50,6 +53,8 @@ def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[s
         strokes = ["--strokes-mm", "auto", "--stroke-range-mm", "9,81", *BOUNDS]
     elif strategy == "layered-search":  # 81/27/9 with the lsq weights searched within BOUNDS
         strokes = ["--strokes-mm", "81,27,9", *BOUNDS, *SEARCH_ITERATIONS]
+    elif strategy == "front-5":  # the front at the raster's RMSE within 5 %: seven layers, RMSE <= 1.05 x only
+        strokes = ["--strokes-mm", SEVEN, "--quality", "1.05"]
     elif strategy == "raster":  # the reference: the best picture a raster gives (paintcam.planner.reference_raster)
         strokes = ["--strokes-mm", "9", "--strategy", "raster", "--time-weight", "0"]
     elif strategy == "raster-priced":  # the raster with the default price on paint time, for comparison
@@ -71,7 +76,7 @@ def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[s
 
 
 RUNS = [("lsq", "raster"), ("lsq", "raster-priced"), ("paper", "layered"), ("lsq", "layered"), ("lsq", "auto"),
-        ("lsq", "layered-search"), ("lsq", "auto-search")]
+        ("lsq", "layered-search"), ("lsq", "auto-search"), ("lsq", "front-5")]
 
 
 def main() -> None:
@@ -107,7 +112,7 @@ def main() -> None:
                   f"{100 * q['overpaint_fraction']:.2f} % ({q['overpaint_fraction'] / max(rq['overpaint_fraction'], 1e-12):.2f}) | "
                   f"{q['mean_positive_excess']:.5f} | {floor:,.0f} | {r['wall_s']:.1f} | {r['peak_rss_mb']:.0f} |",
                   flush=True)
-            if strategy.startswith("auto") or strategy == "layered-search":
+            if strategy.startswith("auto") or strategy in ("layered-search", "front-5"):
                 sr = r["schedule"]["raster"]
                 if abs(sr["rmse"] - rq["rmse"]) > 1e-9 * rq["rmse"]:
                     print(f"# note: the search's own raster differs: RMSE {sr['rmse']:.6f} against {rq['rmse']:.6f}")
