@@ -16,11 +16,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from paintcam import planner
-from paintcam.canvas import quality
-from paintcam.lsq import LsqSettings
-from paintcam.spray import load_profile
-from paintcam.target import load_gray, make_target
+from paintcam.plan import planner
+from paintcam.plan.canvas import quality
+from paintcam.plan.lsq import LsqSettings
+from paintcam.plan.spray import load_profile
+from paintcam.plan.target import load_gray, make_target
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -25,14 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-from paintcam.canvas import quality
-from paintcam.cell import check_motion, default_gantry, load_cell, reach_figure, reach_map
-from paintcam.execute import execute
-from paintcam.jobio import write_figure
-from paintcam.motion import MotionSettings
-from paintcam.planio import read_plan
-from paintcam.planner import simulate
-from paintcam.target import load_gray, make_target
+from paintcam.base.files import write_figure
+from paintcam.job.planfile import read_plan
+from paintcam.motion.cell import check_motion, default_gantry, load_cell, reach_figure, reach_map
+from paintcam.motion.execution import execute
+from paintcam.motion.trajectory import MotionSettings
+from paintcam.plan.canvas import quality
+from paintcam.plan.planner import simulate
+from paintcam.plan.target import load_gray, make_target
 
 ROOT = Path(__file__).resolve().parent.parent
 

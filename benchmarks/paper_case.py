@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-from paintcam.spray import load_profile
+from paintcam.plan.spray import load_profile
 
 LARGEST = load_profile("paper-2015").stroke_for_diameter(81.0)
 PICTURES = [ROOT / "samples" / n for n in ("cameraman.png", "astronaut.png", "coffee.png", "chelsea.png")]

@@ -63,7 +63,7 @@ def main() -> None:
     t_verify = time.perf_counter() - t1
     print(f"# post (4 targets, from motion.npz) {t_post:.1f} s wall; verify (4 programs) {t_verify:.1f} s wall")
     report = json.loads((job / "report.json").read_text())
-    from paintcam.post import load_profile
+    from paintcam.post.postprocessor import load_profile
 
     print("| target | files | parts | moves | lines | MB | longest file (lines) | limit | time (s) | vs motion | "
           "RMSE vs motion | vs plan | vs target | passed |")

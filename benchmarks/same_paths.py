@@ -22,12 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from paintcam.canvas import mm_to_px, quality
-from paintcam.lsq import LsqSettings, solve_lsq
-from paintcam.planner import PlanSettings, plan, simulate
-from paintcam.spray import load_profile, stroke_kernel
-from paintcam.target import load_gray, make_target
-from paintcam.timing import DepositOperator
+from paintcam.plan.canvas import mm_to_px, quality
+from paintcam.plan.lsq import LsqSettings, solve_lsq
+from paintcam.plan.planner import PlanSettings, plan, simulate
+from paintcam.plan.spray import load_profile, stroke_kernel
+from paintcam.plan.target import load_gray, make_target
+from paintcam.plan.timing import DepositOperator
 
 ROOT = Path(__file__).resolve().parent.parent
 PROFILE = load_profile("paper-2015")

@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from paintcam import plots
-from paintcam.jobio import write_png
-from paintcam.planner import PlanSettings, plan, simulate
-from paintcam.spray import load_profile
-from paintcam.stations import plan_stations, stitch
-from paintcam.target import load_gray, make_target
+from paintcam.base.files import write_png
+from paintcam.job import plots
+from paintcam.plan.planner import PlanSettings, plan, simulate
+from paintcam.plan.spray import load_profile
+from paintcam.plan.stations import plan_stations, stitch
+from paintcam.plan.target import load_gray, make_target
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from paintcam.spray import Stroke
+from paintcam.plan.spray import Stroke
 
 
 @pytest.fixture

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from paintcam.program import Program, ProgramSettings, build_program
+from paintcam.post.program import Program, ProgramSettings, build_program
 
 SAMPLES = Path(__file__).resolve().parent.parent / "samples"
 GOLDEN = Path(__file__).resolve().parent / "golden"
@@ -74,13 +74,13 @@ def small_program(name: str = "demo job", settings: ProgramSettings = ProgramSet
 
 
 def ur10_cell():
-    from paintcam.cell import load_cell
+    from paintcam.motion.cell import load_cell
 
     return load_cell(SAMPLES / "cells" / "ur10.toml")
 
 
 def gantry_cell():
-    from paintcam.cell import load_cell
+    from paintcam.motion.cell import load_cell
 
     return load_cell(SAMPLES / "cells" / "gantry.toml")
 

@@ -12,11 +12,11 @@ import cv2
 import numpy as np
 import pytest
 
+from paintcam.base.resources import data_dir
 from paintcam.calibrate import calibrate_job
 from paintcam.calibrate.synth import SETTINGS, write_campaign
 from paintcam.cli import main
-from paintcam.resources import data_dir
-from paintcam.spray import known_profiles, load_profile
+from paintcam.plan.spray import known_profiles, load_profile
 
 DEMO = data_dir("calibration") / "demo"
 
@@ -87,7 +87,7 @@ def test_shipped_demo_profile_is_what_calibrate_fits(demo_fit):
 
 
 def test_far_outside_the_calibrated_range_is_refused(demo_fit):
-    from paintcam.errors import ProfileError
+    from paintcam.base.errors import ProfileError
 
     p = load_profile(demo_fit["out"] / "profile.toml")
     p.stroke_at(210.0)  # within the 10 % margin

@@ -9,9 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.special import erf
 
-from paintcam.canvas import deposit, gather, quality, splat
-from paintcam.spray import Stroke, stroke_kernel
-from paintcam.timing import DepositOperator
+from paintcam.plan.canvas import deposit, gather, quality, splat
+from paintcam.plan.spray import Stroke, stroke_kernel
+from paintcam.plan.timing import DepositOperator
 
 
 def analytic_line(y: np.ndarray, stroke: Stroke, speed: float) -> np.ndarray:

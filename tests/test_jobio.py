@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from paintcam import jobio
+from paintcam.base import files as jobio
 
 
 def test_failed_write_leaves_the_old_file_and_no_temp(tmp_path, monkeypatch):

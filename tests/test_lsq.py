@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from paintcam.lsq import LayerOperator, LsqRecord, LsqSettings, _Joint, _minimise, solve_lsq
-from paintcam.paths import raster_paths, region_mask
-from paintcam.spray import Stroke, stroke_kernel
-from paintcam.timing import DepositOperator
+from paintcam.plan.lsq import LayerOperator, LsqRecord, LsqSettings, _Joint, _minimise, solve_lsq
+from paintcam.plan.paths import raster_paths, region_mask
+from paintcam.plan.spray import Stroke, stroke_kernel
+from paintcam.plan.timing import DepositOperator
 
 STROKE = Stroke(sigma_mm=3.0, peak_rate_per_s=0.3, truncation_sigma=2.0, standoff_mm=30.0)
 

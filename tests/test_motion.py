@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from paintcam import motion as M
 from paintcam.cli import main
-from paintcam.execute import execute
-from paintcam.paths import Toolpath
-from paintcam.planner import Layer, Plan, PlanSettings
-from paintcam.spray import Stroke
+from paintcam.motion import trajectory as M
+from paintcam.motion.execution import execute
+from paintcam.plan.paths import Toolpath
+from paintcam.plan.planner import Layer, Plan, PlanSettings
+from paintcam.plan.spray import Stroke
 
 ROOT = Path(__file__).resolve().parent.parent
 UR10 = ROOT / "samples" / "cells" / "ur10.toml"
@@ -81,7 +81,7 @@ def test_trajectory_is_continuous_and_within_limits(rng, limits):
 
 
 def test_valve_delay_is_compensated(rng):
-    from paintcam.motionio import moves
+    from paintcam.motion import moves
 
     plan = _plan(rng)
     delay = 0.04
@@ -108,7 +108,7 @@ def test_closing_the_loop_matches_the_planned_canvas(rng):
 def test_ik_is_exact_on_reachable_points_and_reports_unreachable_ones(rng):
     from dataclasses import replace
 
-    from paintcam.cell import _ik, _Kinematics, check_motion, load_cell
+    from paintcam.motion.cell import _ik, _Kinematics, check_motion, load_cell
 
     cell = load_cell(UR10)
     kin = _Kinematics.of(cell)
@@ -214,10 +214,10 @@ def test_plan_with_a_cell_writes_motion_and_reports_execution(tmp_path, picture,
 
 
 def test_stations_cover_the_wall_and_their_seams_do_not_show():
-    from paintcam.planner import plan, simulate
-    from paintcam.spray import load_profile
-    from paintcam.stations import blend_weights, plan_stations, split_stations, stitch
-    from paintcam.target import Target
+    from paintcam.plan.planner import plan, simulate
+    from paintcam.plan.spray import load_profile
+    from paintcam.plan.stations import blend_weights, plan_stations, split_stations, stitch
+    from paintcam.plan.target import Target
 
     strips = split_stations(4000.0, 1600.0, 400.0)
     assert len(strips) == 3 and strips[0][0] == 0.0 and strips[-1][1] == pytest.approx(4000.0)
@@ -245,7 +245,7 @@ def test_stations_cover_the_wall_and_their_seams_do_not_show():
 
 
 def test_default_gantry_keeps_every_axis_within_its_limits(rng):
-    from paintcam.cell import check_motion, default_gantry
+    from paintcam.motion.cell import check_motion, default_gantry
 
     cell = default_gantry()
     ex = execute(_plan(rng), M.MotionSettings(limits=cell.limits, loop_iterations=1))
@@ -279,7 +279,7 @@ def test_reach_takes_the_best_configuration_not_the_first():
     """At the 81 mm stroke's 200 mm standoff the UR10's first converged seed is often near a wrist
     singularity while another configuration is not: the reach map must report what the robot can do.
     Only the band in front of the base (its shoulder singularity, x = 800 mm) stays out of reach."""
-    from paintcam.cell import load_cell, reach_map
+    from paintcam.motion.cell import load_cell, reach_map
 
     ur10 = load_cell(UR10)
     xs, ys, grid = reach_map(ur10, 1600.0, 1200.0, 200.0, step_mm=100.0)

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from paintcam import orient
+from paintcam.post import orient
 
 angles = st.floats(-179.0, 179.0)
 

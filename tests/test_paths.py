@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from paintcam.paths import Toolpath, min_fill, pocket_paths, raster_paths, region_mask
+from paintcam.plan.paths import Toolpath, min_fill, pocket_paths, raster_paths, region_mask
 
 
 def rect_mask(h=80, w=120, c0=10, c1=109, r0=15, r1=64):

@@ -6,11 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from paintcam.canvas import quality
-from paintcam.planio import read_plan, write_plan
-from paintcam.planner import PlanSettings, plan, simulate
-from paintcam.spray import load_profile
-from paintcam.target import make_target
+from paintcam.job.planfile import read_plan, write_plan
+from paintcam.plan.canvas import quality
+from paintcam.plan.planner import PlanSettings, plan, simulate
+from paintcam.plan.spray import load_profile
+from paintcam.plan.target import make_target
 
 PROFILE = load_profile("paper-2015")
 
@@ -101,7 +101,7 @@ def test_lsq_solver_plans_within_limits_and_beats_the_paper_solver_on_rmse(blob_
 
 
 def test_reading_something_that_is_no_plan(tmp_path):
-    from paintcam.errors import InputError
+    from paintcam.base.errors import InputError
 
     f = tmp_path / "x.npz"
     np.savez(f, format=np.array("other/1"))

@@ -11,13 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from programs import check_golden, gantry_cell, long_program, small_program
 
-from paintcam import post
-from paintcam.errors import InputError
-from paintcam.program import build_program
-from paintcam.readers import read_program
-
-from programs import check_golden, long_program, gantry_cell, small_program
+from paintcam.base.errors import InputError
+from paintcam.post import postprocessor as post
+from paintcam.post.program import build_program
+from paintcam.verify.readers import read_program
 
 GOLDEN = Path(__file__).parent / "golden" / "gcode"
 
@@ -307,8 +306,9 @@ def test_every_blend_is_at_most_40_percent_of_its_segments():
 
 
 def test_straight_moves_at_nearly_one_speed_merge_into_one():
-    from paintcam.program import ProgramSettings
     from programs import synthetic_motion
+
+    from paintcam.post.program import ProgramSettings
 
     meta, layers, table = synthetic_motion()
     whole = build_program("m", meta, layers, table, ProgramSettings(merge_speed_tolerance=0.0))

@@ -17,10 +17,11 @@ import pytest
 from checkers import run_rapidchecker
 from programs import APPROACH, LINK, PAINT, RETRACT, TRAVEL, small_program, ur10_cell
 
-from paintcam import orient, post
-from paintcam.program import Program, build_program
-from paintcam.read_rapid import read_rapid
-from paintcam.readers import ReadError, read_program
+from paintcam.post import orient
+from paintcam.post import postprocessor as post
+from paintcam.post.program import Program, build_program
+from paintcam.verify.readers import ReadError, read_program
+from paintcam.verify.readers.rapid import read_rapid
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "abb_rapid"
 UPDATE = os.environ.get("PAINTCAM_UPDATE_GOLDEN", "") not in ("", "0")

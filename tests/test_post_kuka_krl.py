@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 from programs import check_golden, long_program, small_program, ur10_cell
 
-from paintcam import orient, post
-from paintcam.read_krl import read_krl
-from paintcam.readers import ReadError, read_program
+from paintcam.post import orient
+from paintcam.post import postprocessor as post
+from paintcam.verify.readers import ReadError, read_program
+from paintcam.verify.readers.krl import read_krl
 
 GOLDEN = Path(__file__).parent / "golden" / "kuka_krl"
 KRL_NAME = re.compile(r"[a-z][a-z0-9_]{0,23}")   # KRL: 24 characters, a letter first; ours lower case

@@ -14,12 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from programs import long_program, _layer, small_program, ur10_cell
+from programs import _layer, long_program, small_program, ur10_cell
 
-from paintcam import orient, post
-from paintcam.program import build_program
-from paintcam.read_urscript import read_urscript
-from paintcam.readers import ReadError, read_program
+from paintcam.post import orient
+from paintcam.post import postprocessor as post
+from paintcam.post.program import build_program
+from paintcam.verify.readers import ReadError, read_program
+from paintcam.verify.readers.urscript import read_urscript
 
 GOLDEN = Path(__file__).parent / "golden" / "ur_script"
 UPDATE = os.environ.get("PAINTCAM_UPDATE_GOLDEN") == "1"

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from paintcam.cli import main
-from paintcam.post import known_targets
+from paintcam.post.postprocessor import known_targets
 
 TARGETS = [t for t in ("gcode", "abb_rapid", "kuka_krl", "ur_script") if t in known_targets()]
 

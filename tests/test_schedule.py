@@ -8,13 +8,12 @@ import math
 import numpy as np
 import pytest
 
+from paintcam.base.errors import InputError
 from paintcam.cli import main
-from paintcam.errors import InputError
-from paintcam.planner import PlanSettings
-from paintcam.schedule import AutoSettings, Candidate, candidate_schedules, choose_schedule, pick, validate_auto
-from paintcam.spray import load_profile
-from paintcam.target import make_target
-
+from paintcam.plan.planner import PlanSettings
+from paintcam.plan.schedule import AutoSettings, Candidate, candidate_schedules, choose_schedule, pick, validate_auto
+from paintcam.plan.spray import load_profile
+from paintcam.plan.target import make_target
 
 PROFILE = load_profile("paper-2015")
 
@@ -115,7 +114,7 @@ def test_cli_auto_writes_the_front_and_the_schedule(tmp_path, capsys):
 def _model(calls):
     """A stand-in planner: paint time falls with the time weight and rises with the over-paint weight; RMSE
     rises with both; over-paint rises with the time weight and falls with the over-paint weight."""
-    from paintcam.schedule import Candidate
+    from paintcam.plan.schedule import Candidate
 
     def run(s):
         calls.append((s.time_weight, s.over_weight))
@@ -127,7 +126,7 @@ def _model(calls):
 
 
 def test_weight_search_raises_the_overpaint_weight_while_overpaint_binds_and_stays_feasible():
-    from paintcam.schedule import search_weights, violation
+    from paintcam.plan.schedule import search_weights, violation
 
     calls = []
     base = PlanSettings(time_weight=0.1, over_weight=80.0)
@@ -144,7 +143,7 @@ def test_weight_search_raises_the_overpaint_weight_while_overpaint_binds_and_sta
 
 
 def test_weight_search_stops_at_the_rmse_bound_and_keeps_to_its_budget():
-    from paintcam.schedule import search_weights
+    from paintcam.plan.schedule import search_weights
 
     calls = []
     # no over-paint bound: only the time weight moves, and the over-paint weight stays the default
@@ -169,7 +168,7 @@ def test_pick_with_an_overpaint_bound_takes_the_fastest_feasible_else_the_least_
 
 def _ssim_model(calls):
     """The stand-in planner of _model, with an SSIM that falls with the time weight: 0.95 - 0.2 tw."""
-    from paintcam.schedule import Candidate
+    from paintcam.plan.schedule import Candidate
 
     base = _model(calls)
 
@@ -181,7 +180,7 @@ def _ssim_model(calls):
 
 
 def test_weight_search_keeps_to_the_ssim_floor_and_narrows_towards_it():
-    from paintcam.schedule import search_weights, violation
+    from paintcam.plan.schedule import search_weights, violation
 
     calls = []
     # RMSE alone would allow time weight 0.25 (see above); SSIM >= 0.91 allows 0.2
@@ -251,7 +250,7 @@ def test_cli_bad_search_options_say_what_to_fix(tmp_path, capsys, args, words):
 
 
 def test_lsq_iterations_set_the_solver_budget_and_leave_the_raster_reference_alone():
-    from paintcam.planner import plan, reference_raster
+    from paintcam.plan.planner import plan, reference_raster
 
     target = make_target(blob_picture(), 160.0, 1.0)
     records = {}

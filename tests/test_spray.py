@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from paintcam.errors import ProfileError
-from paintcam.resources import data_dir
-from paintcam.spray import known_profiles, load_profile, stroke_kernel
+from paintcam.base.errors import ProfileError
+from paintcam.base.resources import data_dir
+from paintcam.plan.spray import known_profiles, load_profile, stroke_kernel
 
 
 def test_paper_preset():

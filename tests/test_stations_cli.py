@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from paintcam.cli import main
-from paintcam.planio import read_plan
-from paintcam.planner import simulate
-from paintcam.stations import split_stations
-from paintcam.walljob import seam_figures
+from paintcam.job.planfile import read_plan
+from paintcam.job.wall import seam_figures
+from paintcam.plan.planner import simulate
+from paintcam.plan.stations import split_stations
 
 WALL = ["--strokes-mm", "16,6", "--station-width-mm", "50", "--station-overlap-mm", "15"]
 
@@ -144,10 +144,10 @@ def test_replanning_replaces_the_stations_whole(wall, picture, tmp_path):
 
 
 def test_nothing_is_written_when_a_station_fails(picture, tmp_path, monkeypatch, capsys):
-    import paintcam.job
-    from paintcam.errors import InputError
+    import paintcam.job.wall
+    from paintcam.base.errors import InputError
 
-    real, calls = paintcam.job.finish_job, []
+    real, calls = paintcam.job.wall.finish_job, []
 
     def fails_third(*args, **kwargs):
         calls.append(1)
@@ -155,7 +155,7 @@ def test_nothing_is_written_when_a_station_fails(picture, tmp_path, monkeypatch,
             raise InputError("station 3 failed on purpose")
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(paintcam.job, "finish_job", fails_third)
+    monkeypatch.setattr(paintcam.job.wall, "finish_job", fails_third)
     out = tmp_path / "job"
     code, _, err = run(capsys, "plan", picture, "-o", out, *WALL, "--no-motion", "-q")
     assert code == 2 and "station 3 failed on purpose" in err

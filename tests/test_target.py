@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from paintcam.errors import InputError, ResourceError
-from paintcam.target import load_gray, make_target
+from paintcam.base.errors import InputError, ResourceError
+from paintcam.plan.target import load_gray, make_target
 
 
 def gradient(h=40, w=60):
@@ -95,8 +95,8 @@ def test_unreadable_file(tmp_path, monkeypatch):
     def denied(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
 
-    import paintcam.target
+    import paintcam.plan.target
 
-    monkeypatch.setattr(paintcam.target, "open", denied, raising=False)
+    monkeypatch.setattr(paintcam.plan.target, "open", denied, raising=False)
     with pytest.raises(InputError, match="cannot be read \\(Permission denied\\)"):
         load_gray(f)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from paintcam.paths import pocket_paths, region_mask
-from paintcam.spray import Stroke, stroke_kernel
-from paintcam.timing import DepositOperator, PaperSolverSettings, bounded_lsq, critical_points, solve_paper
+from paintcam.plan.paths import pocket_paths, region_mask
+from paintcam.plan.spray import Stroke, stroke_kernel
+from paintcam.plan.timing import DepositOperator, PaperSolverSettings, bounded_lsq, critical_points, solve_paper
 
 STROKE = Stroke(sigma_mm=4.0, peak_rate_per_s=0.3, truncation_sigma=2.0, standoff_mm=40.0)
 

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
-from ..spray import SprayProfile
+from ..base import InputError
+from ..plan import SprayProfile
 
 __all__ = ["ConeFit", "FlowLawFit", "fit_cone", "fit_flow_law", "make_profile", "profile_toml"]
 

@@ -18,9 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
-from ..jobio import atomic_write_bytes, write_figure, write_json
-from ..spray import SprayProfile, load_profile
+from ..base import InputError, atomic_write_bytes, write_figure, write_json
+from ..plan import SprayProfile, load_profile
 from .cone import ConeFit, FlowLawFit, fit_cone, fit_flow_law, make_profile, profile_toml
 from .fit import fit_gaussian, majority
 from .manifest import Manifest, load_manifest

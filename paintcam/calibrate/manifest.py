@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
+from ..base import InputError
 
 __all__ = ["Manifest", "ScanEntry", "Tone", "VideoEntry", "load_manifest"]
 

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..spray import SprayProfile
+from ..plan import SprayProfile
 from .cone import ConeFit, FlowLawFit
 from .scan import ScanResult
 from .video import VideoResult

@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from ..errors import InputError
-from ..target import load_gray
+from ..base import InputError
+from ..plan import load_gray
 from .fit import GaussFit, barycentre, find_spots, fit_gaussian, majority, robust_std
 from .manifest import ScanEntry
 

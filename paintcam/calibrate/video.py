@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from ..errors import InputError
+from ..base import InputError
 from .fit import barycentre, find_spots, robust_std
 from .manifest import VideoEntry
 

@@ -1,4 +1,4 @@
-"""Writing job-folder files atomically: a temp file in the same folder, fsync, then rename.
+"""Writing files atomically: a temp file in the same folder, fsync, then rename.
 
 A reader never sees a half-written file: it sees the old file or the new one.
 """

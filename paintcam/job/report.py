@@ -7,8 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .canvas import quality
-from .planner import Plan
+from ..plan import Plan, quality
 
 __all__ = ["plan_report"]
 

@@ -15,9 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from .canvas import convolve, mm_to_px, quality, splat
-from .readers import Readback
-from .spray import Stroke, stroke_kernel
+from ..plan import Stroke, convolve, mm_to_px, quality, splat, stroke_kernel
+from .readers.readback import Readback
 
 __all__ = ["Simulated", "compare", "machine_speed", "row_times", "simulate"]
 

@@ -32,10 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .canvas import convolve, mm_to_px, splat
-from .errors import InputError
-from .planner import Layer, Plan
-from .spray import stroke_kernel
+from ..base import InputError
+from ..plan import Layer, Plan, convolve, mm_to_px, splat, stroke_kernel
 
 __all__ = [
     "KIND_NAMES",
@@ -45,6 +43,8 @@ __all__ = [
     "MotionSettings",
     "executed_canvas",
     "executed_dwell",
+    "layer_deposit",
+    "moves",
     "plan_motion",
     "sample",
     "validate_limits",
@@ -584,3 +584,33 @@ def executed_dwell(lm: LayerMotion, route: Route) -> np.ndarray:
     okb = burst_point >= 0
     np.add.at(out, burst_point[okb], lm.burst_s[okb])
     return out
+
+
+def moves(lm: LayerMotion, on_delay_s: float, off_delay_s: float) -> dict[str, np.ndarray]:
+    """The layer's moves: the route's vertices plus one point at every spray command (compensated)."""
+    t_v = _time_at(lm, lm.s_mm)
+    on = lm.spray_on_s
+    cmd_t = np.concatenate([on[:, 0] - on_delay_s, on[:, 1] - off_delay_s]) if len(on) else np.zeros(0)
+    cmd_state = np.concatenate([np.ones(len(on), bool), np.zeros(len(on), bool)])
+    cmd_t = np.clip(cmd_t, 0.0, lm.time_s)
+    s_cmd, _, _, _ = _phase_state(lm, cmd_t)
+    # merge: vertices and command points by time (a command at a vertex comes after it)
+    t_all = np.concatenate([t_v, cmd_t])
+    is_cmd = np.concatenate([np.zeros(len(t_v), bool), np.ones(len(cmd_t), bool)])
+    order = np.lexsort((is_cmd, t_all))
+    s_all = np.concatenate([lm.s_mm, s_cmd])[order]
+    t_all = t_all[order]
+    xyz = np.column_stack([np.interp(s_all, lm.s_mm, lm.xyz_mm[:, c]) for c in range(3)])
+    # kind of the segment each point ends: the vertex's own; a command point's is its segment's
+    seg = np.clip(np.searchsorted(lm.s_mm, s_all, side="left"), 0, len(lm.s_mm) - 1)
+    kind = lm.kind[seg]
+    state = np.zeros(len(t_all), bool)
+    cmd_sorted = is_cmd[order]
+    st = np.concatenate([np.zeros(len(t_v), bool), cmd_state])[order]
+    # the command in force after each point: the last command at or before it
+    last = np.maximum.accumulate(np.where(cmd_sorted, np.arange(len(t_all)), -1))
+    state = np.where(last >= 0, st[np.maximum(last, 0)], False)
+    dt = np.diff(t_all)
+    dsv = np.diff(s_all)
+    speed = np.concatenate([[0.0], np.divide(dsv, dt, out=np.zeros_like(dsv), where=dt > 1e-12)])
+    return {"xyz_mm": xyz, "speed_mm_s": speed, "kind": kind.astype(np.int8), "spray": state, "t_s": t_all}

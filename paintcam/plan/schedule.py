@@ -38,8 +38,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from multiprocessing import get_context
 
+from ..base import InputError
 from .canvas import quality as measure
-from .errors import InputError
 from .planner import Plan, PlanSettings, plan, reference_raster, simulate
 from .spray import SprayProfile
 from .target import Target, _available_bytes, estimate_memory_bytes

@@ -24,11 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .jobio import write_npz
-from .paths import Toolpath
-from .planner import Layer, Plan, PlanSettings
-from .spray import Stroke
+from ..base import InputError, write_npz
+from ..plan import Layer, Plan, PlanSettings, Stroke, Toolpath
 
 __all__ = ["FORMAT", "read_plan", "write_plan"]
 

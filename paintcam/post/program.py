@@ -5,26 +5,23 @@ exact stop), ``MoveJ`` (a move with the spray off whose path shape does not matt
 ``SprayOn``, ``SprayOff``, ``Dwell`` (stand still for ``time_s``) and ``Comment``. Speed and blend are fields
 of every move, since every target takes them per move.
 
-Source: ``motion.npz`` (docs/motion.md): one move per row, its programmed speed the mean speed of the
-executed trajectory over that move, so each move takes the time the trajectory takes there; a row that does
-not move is a dwell (a stationary burst) or, with no time, nothing. The spray commands sit where the motion
-put them (valve delays already compensated). Canvas frame, mm, s, mm/s throughout.
+Source: the move rows of ``motion.npz`` (docs/motion.md; read by :func:`paintcam.job.read_motion_file`),
+one move per row, its programmed speed the mean speed of the executed trajectory over that move, so each
+move takes the time the trajectory takes there; a row that does not move is a dwell (a stationary burst)
+or, with no time, nothing. The spray commands sit where the motion put them (valve delays already
+compensated). Canvas frame, mm, s, mm/s throughout.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
 
-from .errors import InputError
-
 __all__ = ["Comment", "Dwell", "Instruction", "LayerInfo", "MoveJ", "MoveL", "Program", "ProgramSettings",
-           "SprayOff", "SprayOn", "build_program", "read_motion_file"]
+           "SprayOff", "SprayOn", "build_program"]
 
 KINDS = ("paint", "link", "approach", "retract", "travel")
 TRAVEL = 4
@@ -125,27 +122,6 @@ class Program:
         return float(sum(getattr(i, "time_s", 0.0) for i in self.instructions))
 
 
-def read_motion_file(path: str | Path) -> tuple[dict, dict[int, dict[str, np.ndarray]]]:
-    """``motion.npz`` -> (meta, {layer: {"xyz_mm", "speed_mm_s", "kind", "spray", "t_s"}})."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"'{path}': no motion file; run paintcam plan without --no-motion first")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            fmt = str(z["format"])
-            if not fmt.startswith("paintcam-motion/"):
-                raise InputError(f"'{path}': not a paintcam motion file (format '{fmt}')")
-            meta = json.loads(str(z["meta"]))
-            layers: dict[int, dict[str, np.ndarray]] = {}
-            for name in z.files:
-                if name.startswith("layer") and name.endswith("_move_xyz_mm"):
-                    k = int(name[5:].split("_", 1)[0])
-                    layers[k] = {f: z[f"layer{k}_move_{f}"] for f in ("xyz_mm", "speed_mm_s", "kind", "spray", "t_s")}
-    except (OSError, ValueError, KeyError) as exc:
-        raise InputError(f"'{path}': cannot read the motion file ({exc})") from None
-    return meta, dict(sorted(layers.items()))
-
-
 def _blends(xyz: np.ndarray, keep_stop: np.ndarray, settings: ProgramSettings) -> np.ndarray:
     """Blend radius at the end of every move: min(blend_mm, fraction x the shorter neighbour segment)."""
     seg = np.linalg.norm(np.diff(xyz, axis=0), axis=1)   # seg[i]: the move ending at row i + 1
@@ -177,7 +153,7 @@ def _mergeable(a: MoveL, a_start: tuple[float, float, float] | None, b: MoveL, s
 
 def build_program(name: str, meta: dict, layers: dict[int, dict[str, np.ndarray]], layer_table: list[dict],
                   settings: ProgramSettings = ProgramSettings()) -> Program:
-    """The program of a job: ``layers`` from :func:`read_motion_file`, ``layer_table`` the report's
+    """The program of a job: ``layers`` from :func:`paintcam.job.read_motion_file`, ``layer_table`` the report's
     ``layers`` (diameter, standoff per layer). Layers follow each other; each starts with a comment."""
     out: list[Instruction] = [Comment(f"paintcam job {name}: {len(layers)} layer(s) on cell {meta.get('cell', '?')}")]
     infos = []

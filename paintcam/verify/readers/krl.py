@@ -23,7 +23,7 @@ import math
 import re
 from pathlib import Path
 
-from .readers import Readback, ReadbackBuilder, ReadError
+from .readback import Readback, ReadbackBuilder, ReadError
 
 __all__ = ["read_krl"]
 

@@ -29,8 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ProfileError
-from .resources import data_dir
+from ..base import ProfileError, data_dir
 
 __all__ = ["SprayProfile", "Stroke", "known_profiles", "load_profile", "stroke_kernel"]
 

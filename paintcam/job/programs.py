@@ -16,8 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
-from .jobio import write_figure, write_json
+from ..base import InputError, write_figure, write_json
 
 __all__ = ["SHIPPED_TARGETS", "post_job", "post_stations", "verify_job", "verify_stations"]
 
@@ -42,7 +41,7 @@ def _report(job: Path) -> dict[str, Any]:
 
 def job_cell(report: dict[str, Any], job: Path):
     """The cell the job was planned for (report.json's ``cell.source``)."""
-    from .cell import default_gantry, load_cell
+    from ..motion import default_gantry, load_cell
 
     info = report.get("cell")
     if not info:
@@ -57,7 +56,7 @@ def job_cell(report: dict[str, Any], job: Path):
 
 
 def _targets(targets: list[str], post_dir: str | Path | None) -> list[str]:
-    from .post import known_targets
+    from ..post import known_targets
 
     out: list[str] = []
     for t in targets:
@@ -109,8 +108,8 @@ def _render(job: Path, targets: list[str], post_dir: str | Path | None, name: st
             progress: Progress | None, accept_findings: bool = False) -> tuple[dict[str, Any], list, list[str]]:
     """The job's report, per target its Program and rendered files, and the cell findings' warnings;
     writes nothing."""
-    from .post import emit, load_profile
-    from .program import ProgramSettings, build_program, read_motion_file
+    from ..post import ProgramSettings, build_program, emit, load_profile
+    from .motionfile import read_motion_file
 
     if not job.is_dir():
         raise InputError(f"job '{job}': no such folder")
@@ -135,7 +134,7 @@ def _render(job: Path, targets: list[str], post_dir: str | Path | None, name: st
 
 
 def _write_rendered(job: Path, report: dict[str, Any], emitted: list, warnings: list[str]) -> dict[str, Any]:
-    from .post import write_programs
+    from ..post import write_programs
 
     out: dict[str, Any] = {}
     for target, program, em in emitted:
@@ -232,8 +231,8 @@ def _target_canvas(job: Path) -> np.ndarray:
 
 
 def _executed_canvas(job: Path, plan) -> tuple[np.ndarray, float]:
-    from .motion import layer_deposit
-    from .motionio import read_motion
+    from ..motion import layer_deposit
+    from .motionfile import read_motion
 
     meta, lms = read_motion(job / "motion.npz")
     painted = [layer for layer in plan.layers if len(layer.paths)]
@@ -247,11 +246,10 @@ def verify_job(programs: list[str | Path], job_dir: str | Path, progress: Progre
     """Read each program (a main file; its parts are found beside it), simulate it, compare. Writes
     ``JOB_DIR/verify_<label>.png`` and ``report.json``'s ``verify``. ``passed``: the program paints the
     executed motion's canvas within RMSE 0.002 and takes its time within 1 %."""
+    from ..plan import simulate as plan_canvases
+    from ..verify import compare, read_program, simulate
     from . import plots
-    from .planio import read_plan
-    from .planner import simulate as plan_canvases
-    from .readers import read_program
-    from .verify import compare, simulate
+    from .planfile import read_plan
 
     job = Path(job_dir)
     report = _report(job)
@@ -263,7 +261,7 @@ def verify_job(programs: list[str | Path], job_dir: str | Path, progress: Progre
     planned = canvases[-1] if canvases else np.zeros(plan.shape, np.float32)
     executed, executed_time = _executed_canvas(job, plan)
     strokes = [layer.stroke for layer in plan.layers if len(layer.paths)]
-    from .motionio import read_motion
+    from .motionfile import read_motion
 
     meta, _ = read_motion(job / "motion.npz")
     results: dict[str, Any] = {}

@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .errors import InputError, ResourceError
+from ..base import InputError, ResourceError
 
 __all__ = ["Target", "check_memory", "estimate_memory_bytes", "load_gray", "make_target"]
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from ..base import InputError
 from .planner import Plan, PlanSettings, plan, simulate
 from .spray import SprayProfile
 from .target import Target

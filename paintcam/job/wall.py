@@ -27,12 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
-from .jobio import replace_folder, write_figure, write_json, write_png
-from .planner import PlanSettings, plan, reference_raster
-from .schedule import AutoSettings
-from .spray import SprayProfile
-from .target import Target
+from ..base import InputError, replace_folder, write_figure, write_json, write_png
+from ..plan import AutoSettings, PlanSettings, SprayProfile, Target, plan, plan_stations, reference_raster, stitch
+from .folder import _baseline, _peak_rss_mb, finish_job, write_job
 
 __all__ = ["DEFAULT_OVERLAP_MM", "StationOptions", "is_wall", "plan_wall", "seam_figures", "station_dirs",
            "validate_stations"]
@@ -112,8 +109,6 @@ def plan_wall(out: Path, target: Target, profile: SprayProfile, settings: PlanSe
     ``cell`` applies to every station, its base pose in the station's frame (the robot moves with the
     station). Returns the wall's report (also written as ``out/report.json``)."""
     from . import plots
-    from .job import _baseline, _peak_rss_mb, finish_job, write_job
-    from .stations import plan_stations, stitch
 
     started = time.perf_counter() if started is None else started
     share = 0.5 if compare_raster and settings.strategy != "raster" else 0.7
@@ -209,7 +204,7 @@ def _wall_layers(reports: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def _wall_report(target: Target, wall: np.ndarray, settings: PlanSettings,
                  opts: StationOptions, entries: list[dict[str, Any]], reports: list[dict[str, Any]],
                  seams: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
-    from .canvas import quality
+    from ..plan import quality
 
     h, w = target.intensity.shape
     ppm = target.px_per_mm

@@ -1,4 +1,5 @@
-"""Commands as functions: each reads its inputs, runs the pure stages, and writes one job folder.
+"""One job folder: everything after planning (:func:`finish_job`, writes nothing), then the folder itself
+(:func:`write_job`): plan.npz, the pictures, motion.npz, report.json last.
 
 Nothing is written until every stage has succeeded, and every file is written atomically, so a failed
 command leaves no partial output.
@@ -13,24 +14,17 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from .errors import InputError
-from .jobio import write_figure, write_json, write_png
-from .motion import MotionSettings
-from .planio import write_plan
-from .planner import Plan, PlanSettings, plan, reference_raster, simulate, validate_settings
+from ..base import InputError, write_figure, write_json, write_png
+from ..motion import MotionSettings
+from ..plan import Plan, PlanSettings, Target, simulate
+from .planfile import write_plan
 from .report import plan_report
-from .schedule import AutoSettings, choose_schedule, validate_auto
-from .spray import load_profile
-from .target import Target, load_gray, make_target
 
-if TYPE_CHECKING:
-    from .walljob import StationOptions
-
-__all__ = ["FinishedJob", "MotionOptions", "finish_job", "plan_job", "write_job"]
+__all__ = ["FinishedJob", "MotionOptions", "finish_job", "write_job"]
 
 Progress = Callable[[str, float], None]
 
@@ -49,88 +43,6 @@ def _peak_rss_mb() -> float:
     # the largest of this process and its workers (--strokes-mm auto plans in worker processes)
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return max(own, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024.0
-
-
-def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | None = None,
-             spray: str = "paper-2015", width_mm: float | None = None, px_per_mm: float = 1.0,
-             compare_raster: bool = False, progress: Progress | None = None,
-             auto: AutoSettings | None = None, cell: str | Path | None = None,
-             motion: MotionOptions | None = None, stations: StationOptions | None = None) -> dict[str, Any]:
-    """``paintcam plan``: image -> plan, simulated canvas, pictures and report in ``out_dir``.
-
-    ``width_mm``: canvas width (default: one mm per image pixel); ``px_per_mm``: canvas grid density.
-    ``auto``: choose the strokes (``settings.strokes_mm`` is ignored); the raster baseline comes with it.
-    ``cell``: a robot cell TOML (default: :func:`paintcam.cell.default_gantry`); ``motion``: valve delay and
-    loop options of the motion stage (None: the defaults; ``MotionOptions(enabled=False)`` skips it).
-    ``stations``: split the wall into overlapping stations, each a job of its own under
-    ``out_dir/stations/NN/`` (:func:`paintcam.walljob.plan_wall`); None: one piece.
-    Returns the report (also written as ``report.json``).
-    """
-    started = time.perf_counter()
-    out = Path(out_dir)
-    settings = settings or PlanSettings()
-    validate_settings(settings)
-    motion = motion or MotionOptions()
-    the_cell = _load_cell(cell, motion)
-    settings, motion, cell_notes = _cell_painting(the_cell, settings, motion)
-    profile = load_profile(spray)
-    if auto is not None:
-        validate_auto(auto, profile)
-    else:
-        for d in settings.strokes_mm:
-            profile.stroke_for_diameter(d)
-    if stations is not None:
-        from .walljob import validate_stations
-
-        validate_stations(stations, settings, auto)
-    _check_output_dir(out)
-    gray = load_gray(image)
-    target = make_target(gray, float(gray.shape[1]) if width_mm is None else width_mm, px_per_mm)
-    if stations is not None:
-        from .walljob import plan_wall
-
-        return plan_wall(out, target, profile, settings, stations, the_cell, motion, compare_raster,
-                         {"image": str(image)}, progress, started)
-    share = 0.6 if compare_raster and settings.strategy != "raster" else 0.85
-
-    def part(lo: float, hi: float, prefix: str = "") -> Progress | None:
-        if progress is None:
-            return None
-        return lambda what, f: progress(f"{prefix}{what}", lo + (hi - lo) * f)
-
-    extra: dict[str, Any] = {"image": str(image)}
-    messages = list(cell_notes)
-    if auto is not None:
-        choice = choose_schedule(target, profile, settings, auto, progress=part(0.0, 0.85, "auto: "))
-        result = choice.plan
-        extra["schedule"] = choice.as_dict()
-        extra["raster_baseline"] = _baseline(result, choice.raster_plan, target.intensity)
-        if not choice.met:
-            bounds = f"RMSE {choice.quality:g} x the raster's ({choice.quality * choice.raster.rmse:.4f})"
-            if choice.overpaint_bound is not None:
-                bounds += (f" and over-paint {choice.overpaint:g} x the raster's "
-                           f"({100 * choice.overpaint_bound:.2f} %)")
-            if choice.ssim_floor is not None:
-                bounds += f" and SSIM at least {choice.ssim_floor:.4f} (the raster's - {choice.ssim_drop:g})"
-            messages.append(
-                f"no plan reached {bounds}; kept the closest, {choice.chosen.label} (mm @ time weight; RMSE "
-                f"{choice.chosen.rmse:.4f}, SSIM {choice.chosen.ssim:.4f}, over-paint "
-                f"{100 * choice.chosen.overpaint_fraction:.2f} %); raise --quality, --max-overpaint or "
-                f"--max-ssim-drop, or widen --stroke-range-mm")
-    else:
-        result = plan(target, profile, settings, progress=part(0.0, share))
-        if compare_raster and settings.strategy != "raster":
-            raster = plan(target, profile, reference_raster(settings),
-                          progress=part(share, 0.85, "raster baseline: "))
-            extra["raster_baseline"] = _baseline(result, raster, target.intensity)
-    if progress:
-        progress("writing the job folder", 0.88)
-    job = finish_job(result, target, the_cell, motion, extra, messages, part(0.88, 0.97, "motion: "),
-                     started=started)
-    report = write_job(out, job)
-    if progress:
-        progress("done", 1.0)
-    return report
 
 
 @dataclass(frozen=True)
@@ -227,7 +139,7 @@ def _cell_painting(cell, settings: PlanSettings, motion: MotionOptions) -> tuple
 
 
 def _load_cell(cell: str | Path | None, motion: MotionOptions):
-    from .cell import default_gantry, load_cell
+    from ..motion import default_gantry, load_cell
 
     if not (math.isfinite(motion.valve_delay_s) and motion.valve_delay_s >= 0):
         raise InputError(f"--valve-delay-s must be a finite number >= 0, not {motion.valve_delay_s!r}")
@@ -240,8 +152,7 @@ def _load_cell(cell: str | Path | None, motion: MotionOptions):
 
 def _execute(result: Plan, cell, motion: MotionOptions, progress: Progress | None) -> _Executed:
     """Motion (jerk-limited, loop closed) and the cell's pre-flight checks of ``result``."""
-    from .cell import check_motion, check_standoffs, reach_map
-    from .execute import execute
+    from ..motion import check_motion, check_standoffs, execute, reach_map
 
     check_standoffs(cell, [layer.stroke.standoff_mm for layer in result.layers if len(layer.paths)])
     iterations = motion.loop_iterations
@@ -266,9 +177,9 @@ def _execute(result: Plan, cell, motion: MotionOptions, progress: Progress | Non
 
 
 def _write_motion_files(out: Path, result: Plan, ex: _Executed) -> list[str]:
+    from ..motion import reach_figure
     from . import plots
-    from .cell import reach_figure
-    from .motionio import write_motion
+    from .motionfile import write_motion
 
     files = [write_motion(out / "motion.npz", ex.execution.motion, {"cell": ex.cell.name}).name,
              write_png(out / "executed.png", plots.to_gray8(ex.execution.canvas)).name]
@@ -280,7 +191,7 @@ def _write_motion_files(out: Path, result: Plan, ex: _Executed) -> list[str]:
 
 def _baseline(result: Plan, raster: Plan, target: np.ndarray) -> dict[str, Any]:
     """The raster baseline's figures for the report, and the plan's paint-time ratio to it."""
-    from .canvas import quality
+    from ..plan import quality
 
     return {
         "paint_time_s": raster.paint_time_s,

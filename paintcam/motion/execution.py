@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from .canvas import mm_to_px
-from .motion import (
+from ..plan import DepositOperator, Plan, mm_to_px, simulate, stroke_kernel
+from .trajectory import (
     KIND_NAMES,
     PAINT,
     LayerMotion,
@@ -36,9 +36,6 @@ from .motion import (
     sample,
     time_route,
 )
-from .planner import Plan, simulate
-from .spray import stroke_kernel
-from .timing import DepositOperator
 
 __all__ = ["Execution", "execute"]
 
@@ -103,7 +100,7 @@ def _figures(plan: Plan, motion: Motion, dt_s: float) -> dict[str, Any]:
 
 def _centripetal(lm: LayerMotion) -> float:
     """The largest ``v^2 / R`` at a corner (R: the corner's blend radius, as in the motion's limit)."""
-    from .motion import _corner_limit, _phase_state, _time_at
+    from .trajectory import _corner_limit, _phase_state, _time_at
 
     if len(lm.xyz_mm) < 3:
         return 0.0

@@ -21,8 +21,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .errors import InputError
-from .motion import Limits, Motion, validate_limits
+from ..base import InputError
+from .trajectory import Limits, Motion, validate_limits
 
 __all__ = ["Cell", "Finding", "check_motion", "check_standoffs", "default_gantry", "load_cell", "reach_figure", "reach_map"]
 
@@ -477,7 +477,7 @@ def _layer_number(motion: Motion, route) -> int:
 
 
 def _vertex_times(lm, verts: np.ndarray) -> np.ndarray:
-    from .motion import _time_at
+    from .trajectory import _time_at
 
     return _time_at(lm, lm.s_mm[verts]) if len(verts) else np.zeros(0)
 

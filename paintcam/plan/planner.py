@@ -21,8 +21,8 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from ..base import InputError
 from .canvas import TOLERANCE, mm_to_px
-from .errors import InputError
 from .lsq import LsqRecord, LsqSettings, solve_lsq
 from .paths import Toolpath, disk, min_fill, pocket_paths, raster_paths, region_mask
 from .spray import SprayProfile, Stroke, stroke_kernel

@@ -25,7 +25,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .readers import Readback, ReadbackBuilder, ReadError
+from .readback import Readback, ReadbackBuilder, ReadError
 
 __all__ = ["read_rapid"]
 

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt
 import matplotlib.ticker
 import numpy as np
 
-from .planner import Plan
+from ..plan import Plan
 
 __all__ = ["front_figure", "layers_figure", "paths_figure", "speed_figure", "stations_figure", "to_gray8", "to_gray16",
            "verify_figure"]

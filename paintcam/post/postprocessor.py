@@ -29,10 +29,9 @@ from typing import Any
 
 import numpy as np
 
+from ..base import InputError, data_dir
 from . import orient
-from .errors import InputError
 from .program import Program
-from .resources import data_dir
 
 __all__ = ["FIELDS", "Emitted", "Line", "Profile", "advisories", "emit", "identifier", "known_targets", "load_profile",
            "preflight", "render", "write_programs"]

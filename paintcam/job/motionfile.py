@@ -1,5 +1,8 @@
 """The trajectory file, ``motion.npz``: what the code emitters (RAPID, KRL, URScript, G-code) read.
 
+:func:`write_motion` writes it, :func:`read_motion` reads the exact trajectory back (for the dry run's
+executed canvas), :func:`read_motion_file` its move rows (for :func:`paintcam.post.build_program`).
+
 docs/motion.md has the format. Per layer K (1-based, the plan's numbering), canvas frame, mm, s:
 
 ``layerK_move_xyz_mm``    float64 (n, 3): the end point of every move, in order (z = standoff)
@@ -22,44 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .jobio import write_npz
-from .motion import KIND_NAMES, LayerMotion, Motion, _phase_state
+from ..base import InputError, write_npz
+from ..motion import KIND_NAMES, LayerMotion, Motion, moves
 
-__all__ = ["FORMAT", "moves", "read_motion", "write_motion"]
+__all__ = ["FORMAT", "read_motion", "read_motion_file", "write_motion"]
 
 FORMAT = "paintcam-motion/1"
-
-
-def moves(lm: LayerMotion, on_delay_s: float, off_delay_s: float) -> dict[str, np.ndarray]:
-    """The layer's moves: the route's vertices plus one point at every spray command (compensated)."""
-    from .motion import _time_at
-
-    t_v = _time_at(lm, lm.s_mm)
-    on = lm.spray_on_s
-    cmd_t = np.concatenate([on[:, 0] - on_delay_s, on[:, 1] - off_delay_s]) if len(on) else np.zeros(0)
-    cmd_state = np.concatenate([np.ones(len(on), bool), np.zeros(len(on), bool)])
-    cmd_t = np.clip(cmd_t, 0.0, lm.time_s)
-    s_cmd, _, _, _ = _phase_state(lm, cmd_t)
-    # merge: vertices and command points by time (a command at a vertex comes after it)
-    t_all = np.concatenate([t_v, cmd_t])
-    is_cmd = np.concatenate([np.zeros(len(t_v), bool), np.ones(len(cmd_t), bool)])
-    order = np.lexsort((is_cmd, t_all))
-    s_all = np.concatenate([lm.s_mm, s_cmd])[order]
-    t_all = t_all[order]
-    xyz = np.column_stack([np.interp(s_all, lm.s_mm, lm.xyz_mm[:, c]) for c in range(3)])
-    # kind of the segment each point ends: the vertex's own; a command point's is its segment's
-    seg = np.clip(np.searchsorted(lm.s_mm, s_all, side="left"), 0, len(lm.s_mm) - 1)
-    kind = lm.kind[seg]
-    state = np.zeros(len(t_all), bool)
-    cmd_sorted = is_cmd[order]
-    st = np.concatenate([np.zeros(len(t_v), bool), cmd_state])[order]
-    # the command in force after each point: the last command at or before it
-    last = np.maximum.accumulate(np.where(cmd_sorted, np.arange(len(t_all)), -1))
-    state = np.where(last >= 0, st[np.maximum(last, 0)], False)
-    dt = np.diff(t_all)
-    dsv = np.diff(s_all)
-    speed = np.concatenate([[0.0], np.divide(dsv, dt, out=np.zeros_like(dsv), where=dt > 1e-12)])
-    return {"xyz_mm": xyz, "speed_mm_s": speed, "kind": kind.astype(np.int8), "spray": state, "t_s": t_all}
 
 
 def write_motion(path: str | Path, motion: Motion, meta: dict) -> Path:
@@ -84,8 +55,6 @@ def write_motion(path: str | Path, motion: Motion, meta: dict) -> Path:
 def read_motion(path: str | Path) -> tuple[dict, dict[int, LayerMotion]]:
     """``motion.npz`` -> (meta, {layer: LayerMotion}) with the exact phases, the route and the spray, enough
     to sample the trajectory (:func:`paintcam.motion.sample`); per-vertex plan bookkeeping is not stored."""
-    from .errors import InputError
-
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -104,3 +73,24 @@ def read_motion(path: str | Path) -> tuple[dict, dict[int, LayerMotion]]:
     except (OSError, ValueError, KeyError) as exc:
         raise InputError(f"'{path}': cannot read the motion file ({exc})") from None
     return meta, dict(sorted(out.items()))
+
+
+def read_motion_file(path: str | Path) -> tuple[dict, dict[int, dict[str, np.ndarray]]]:
+    """``motion.npz`` -> (meta, {layer: {"xyz_mm", "speed_mm_s", "kind", "spray", "t_s"}})."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"'{path}': no motion file; run paintcam plan without --no-motion first")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            fmt = str(z["format"])
+            if not fmt.startswith("paintcam-motion/"):
+                raise InputError(f"'{path}': not a paintcam motion file (format '{fmt}')")
+            meta = json.loads(str(z["meta"]))
+            layers: dict[int, dict[str, np.ndarray]] = {}
+            for name in z.files:
+                if name.startswith("layer") and name.endswith("_move_xyz_mm"):
+                    k = int(name[5:].split("_", 1)[0])
+                    layers[k] = {f: z[f"layer{k}_move_{f}"] for f in ("xyz_mm", "speed_mm_s", "kind", "spray", "t_s")}
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"'{path}': cannot read the motion file ({exc})") from None
+    return meta, dict(sorted(layers.items()))

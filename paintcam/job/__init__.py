@@ -1,0 +1,36 @@
+"""The commands as functions, and the job folder: what ``paintcam plan``, ``post``, ``verify`` and ``run`` do.
+
+**In.** File paths and options in the units of the command line (mm, s, mm/s). **Out.** One job folder
+(DESIGN.md §4): ``report.json`` (figures, written last), ``plan.npz`` (:func:`write_plan`, docs/plan-format.md),
+``motion.npz`` (:func:`write_motion`, docs/motion.md), ``target.png``, ``preview.png`` and the other
+pictures, ``programs/<target>/``; every file written atomically, nothing written before every stage has
+succeeded. Each function returns the report (a dict) it wrote.
+
+- :func:`plan_job`: image -> plan -> motion and the cell's checks -> the job folder (``planning``); with
+  :class:`StationOptions`, a wall in overlapping stations, each a job folder of its own (``wall``).
+- :func:`finish_job` and :func:`write_job`: everything after planning, then the folder (``folder``).
+- :func:`post_job`, :func:`verify_job` (and ``post_stations``, ``verify_stations`` for a wall): programs for
+  every target from the job's ``motion.npz``, then their dry run against the job's target, plan and motion
+  (``programs``).
+- The files: ``planfile`` (``plan.npz``), ``motionfile`` (``motion.npz``), ``report`` (``report.json``'s
+  figures), ``plots`` (the pictures; matplotlib, imported when a picture is drawn).
+
+This is the top of the pipeline: it may import every stage's face, and no stage imports it.
+"""
+
+from __future__ import annotations
+
+from .folder import FinishedJob, MotionOptions, finish_job, write_job
+from .motionfile import read_motion, read_motion_file, write_motion
+from .planfile import read_plan, write_plan
+from .planning import plan_job
+from .programs import SHIPPED_TARGETS, job_cell, post_job, post_stations, verify_job, verify_stations
+from .report import plan_report
+from .wall import DEFAULT_OVERLAP_MM, StationOptions, is_wall, plan_wall, seam_figures, station_dirs, validate_stations
+
+__all__ = [
+    "DEFAULT_OVERLAP_MM", "SHIPPED_TARGETS", "FinishedJob", "MotionOptions", "StationOptions", "finish_job",
+    "is_wall", "job_cell", "plan_job", "plan_report", "plan_wall", "post_job", "post_stations", "read_motion",
+    "read_motion_file", "read_plan", "seam_figures", "station_dirs", "validate_stations", "verify_job",
+    "verify_stations", "write_job", "write_motion", "write_plan",
+]

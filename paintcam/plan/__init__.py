@@ -1,0 +1,42 @@
+"""Stage 1-2, the plan: a picture and a spray profile in, a :class:`Plan` out (tool-paths, dose per point).
+
+**In.** An image file (:func:`load_gray`: PNG, JPEG or TIFF, 8/16-bit, gray, RGB or RGBA on white) made into
+a :class:`Target` on the canvas grid (:func:`make_target`: intensity ``T = 1 - gray`` in [0, 1], width in mm,
+``px_per_mm`` pixels per mm); a :class:`SprayProfile` (:func:`load_profile`, ``calibration/*.toml``: stroke
+sigma, peak rate and truncation against the standoff); :class:`PlanSettings` (stroke diameters in mm,
+largest first, speed limit in mm/s, strategy, solver and its weights), or :class:`AutoSettings` to choose the
+strokes (:func:`choose_schedule`).
+
+**Out.** A :class:`Plan`: per :class:`Layer` a :class:`Stroke` (diameter, sigma, standoff in mm, peak rate in
+intensity per s) and its :class:`Toolpath` s, points in mm with a dwell in s at each. Canvas frame: origin at
+the picture's bottom-left corner, +X right, +Y up; arrays are (rows, columns) with row 0 at the bottom.
+:func:`simulate` gives the canvas after each layer (linear deposition, the stroke convolved along the
+dwell-weighted path); :func:`quality` compares a canvas with the target (RMSE, SSIM, over-paint).
+
+Inside: ``target`` (image -> target), ``spray`` (the stroke model), ``canvas`` (deposition and quality),
+``paths`` (ITI -> tool-paths: offset rings, serpentine lines), ``timing`` (the paper's critical-point dwell
+solver), ``lsq`` (the full-pixel dwell optimiser), ``planner`` (the layers), ``schedule`` (choosing the
+strokes and searching the solver's weights), ``stations`` (a wall wider than the reach, in overlapping
+strips). This stage imports only :mod:`paintcam.base`.
+"""
+
+from __future__ import annotations
+
+from .canvas import TOLERANCE, Quality, convolve, deposit, gather, mm_to_px, quality, splat
+from .lsq import LsqSettings
+from .paths import Toolpath
+from .planner import SOLVERS, STRATEGIES, Layer, Plan, PlanSettings, plan, reference_raster, simulate, validate_settings
+from .schedule import AutoSettings, Candidate, Choice, choose_schedule, validate_auto
+from .spray import SprayProfile, Stroke, known_profiles, load_profile, stroke_kernel
+from .stations import Station, plan_stations, split_stations, stitch
+from .target import Target, check_memory, estimate_memory_bytes, load_gray, make_target
+from .timing import DepositOperator, PaperSolverSettings
+
+__all__ = [
+    "SOLVERS", "STRATEGIES", "TOLERANCE", "AutoSettings", "Candidate", "Choice", "DepositOperator", "Layer",
+    "LsqSettings", "PaperSolverSettings", "Plan", "PlanSettings", "Quality", "SprayProfile", "Station", "Stroke",
+    "Target", "Toolpath", "check_memory", "choose_schedule", "convolve", "deposit", "estimate_memory_bytes",
+    "gather", "known_profiles", "load_gray", "load_profile", "make_target", "mm_to_px", "plan", "plan_stations",
+    "quality", "reference_raster", "simulate", "splat", "split_stations", "stitch", "stroke_kernel",
+    "validate_auto", "validate_settings",
+]

@@ -1,0 +1,57 @@
+"""Stage 4, the post: the motion's move rows in, robot programs out (ABB RAPID, KUKA KRL, URScript, G-code).
+
+**In.** Per layer the move rows of the motion (:func:`paintcam.motion.moves`, as stored in ``motion.npz``:
+end point in mm in the canvas frame, z the standoff; programmed speed in mm/s; kind; spray command; time
+in s), the report's layer table, and a cell (the frame of the canvas in the robot's base, the tool, the
+limits).
+
+**Out.** :func:`build_program` makes the robot-neutral :class:`Program` (STYLE.md 5): ``MoveL``, ``MoveJ``,
+``SprayOn``, ``SprayOff``, ``Dwell``, ``Comment``, with a speed and a blend on every move (mm, mm/s, s).
+:func:`emit` renders it for a target (:func:`load_profile`: ``postprocessors/<target>/``, a Jinja template
+and a TOML profile; units, precision, lines per file, I/O names come from the profile, never from the
+code) after the pre-flight checks (:func:`preflight`: no speed, position, standoff or flow outside the
+declared limits), and returns the files' text (:class:`Emitted`); :func:`write_programs` writes them
+atomically, the folder swapped in whole.
+
+Inside: ``program`` (the Program and its verbs), ``orient`` (orientation conversions: rotation matrices,
+roll-pitch-yaw, quaternions, rotation vectors), ``postprocessor`` (profiles, pre-flight, rendering,
+splitting, writing). This stage imports only :mod:`paintcam.base`: it knows nothing of the plan.
+"""
+
+from __future__ import annotations
+
+from . import orient
+from .postprocessor import (
+    FIELDS,
+    Emitted,
+    Finding,
+    PostError,
+    Profile,
+    advisories,
+    emit,
+    identifier,
+    known_targets,
+    load_profile,
+    preflight,
+    render,
+    write_programs,
+)
+from .program import (
+    Comment,
+    Dwell,
+    Instruction,
+    LayerInfo,
+    MoveJ,
+    MoveL,
+    Program,
+    ProgramSettings,
+    SprayOff,
+    SprayOn,
+    build_program,
+)
+
+__all__ = [
+    "FIELDS", "Comment", "Dwell", "Emitted", "Finding", "Instruction", "LayerInfo", "MoveJ", "MoveL",
+    "PostError", "Profile", "Program", "ProgramSettings", "SprayOff", "SprayOn", "advisories", "build_program",
+    "emit", "identifier", "known_targets", "load_profile", "orient", "preflight", "render", "write_programs",
+]

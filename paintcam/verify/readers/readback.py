@@ -1,0 +1,78 @@
+"""The :class:`Readback`: the motion a controller would run, as every reader returns it.
+
+A :class:`Readback` is a list of rows in execution order. Row i is one move from row i - 1's point to
+row i's (``xyz_mm``, canvas frame; z is the standoff) at ``speed_mm_s`` (NaN: a rapid or joint move, whose
+speed is the machine's), or a dwell of ``dwell_s`` where the point does not change; ``spray[i]`` is the
+spray command in force during row i. Row 0 is where the program starts. Lengths in mm, speeds in mm/s, s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ...base import InputError
+
+__all__ = ["ReadError", "Readback", "ReadbackBuilder"]
+
+
+@dataclass(frozen=True)
+class Readback:
+    xyz_mm: np.ndarray      # (n, 3)
+    speed_mm_s: np.ndarray  # (n,) NaN: at the machine's speed (rapid / joint move)
+    dwell_s: np.ndarray     # (n,) > 0 on dwell rows
+    spray: np.ndarray       # (n,) bool, the command in force during the row
+    files: tuple[str, ...]
+    is_dwell: np.ndarray    # (n,) bool
+
+    @property
+    def n_moves(self) -> int:
+        """Moves after the start (row 0 is where the program starts)."""
+        return int(np.count_nonzero(~self.is_dwell)) - 1
+
+
+class ReadbackBuilder:
+    """Collects rows while a reader walks a program; ``move`` and ``dwell`` append, ``spray`` switches."""
+
+    def __init__(self) -> None:
+        self.xyz: list[tuple[float, float, float]] = []
+        self.speed: list[float] = []
+        self.dwell: list[float] = []
+        self.state: list[bool] = []
+        self.is_dwell: list[bool] = []
+        self.on = False
+        self.files: list[str] = []
+
+    def move(self, xyz: tuple[float, float, float], speed_mm_s: float) -> None:
+        self.xyz.append(xyz)
+        self.speed.append(speed_mm_s)
+        self.dwell.append(0.0)
+        self.state.append(self.on)
+        self.is_dwell.append(False)
+
+    def dwell_at(self, time_s: float) -> None:
+        if not self.xyz:
+            raise ValueError("a dwell before the first move")
+        self.xyz.append(self.xyz[-1])
+        self.speed.append(0.0)
+        self.dwell.append(time_s)
+        self.state.append(self.on)
+        self.is_dwell.append(True)
+
+    def spray(self, on: bool) -> None:
+        self.on = on
+
+    def build(self) -> Readback:
+        dwell = np.array(self.dwell, float)
+        return Readback(np.array(self.xyz, float).reshape(-1, 3), np.array(self.speed, float), dwell,
+                        np.array(self.state, bool), tuple(self.files), np.array(self.is_dwell, bool))
+
+
+class ReadError(InputError):
+    pass
+
+
+def _error(path: Path, lineno: int, line: str, what: str) -> ReadError:
+    return ReadError(f"{path}:{lineno}: {what}: {line.strip()[:80]!r}")
