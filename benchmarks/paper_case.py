@@ -55,7 +55,7 @@ def run_plan(picture: Path, out: Path, strategy: str, solver: str, extra: list[s
         strokes = ["--strokes-mm", "81,27,9", *BOUNDS, *SEARCH_ITERATIONS]
     elif strategy == "front-5":  # the front at the raster's RMSE within 5 %: seven layers, RMSE <= 1.05 x only
         strokes = ["--strokes-mm", SEVEN, "--quality", "1.05"]
-    elif strategy == "raster":  # the reference: the best picture a raster gives (paintcam.planner.reference_raster)
+    elif strategy == "raster":  # the reference, the best picture a raster gives (paintcam.plan.reference_raster)
         strokes = ["--strokes-mm", "9", "--strategy", "raster", "--time-weight", "0"]
     elif strategy == "raster-priced":  # the raster with the default price on paint time, for comparison
         strokes = ["--strokes-mm", "9", "--strategy", "raster"]

@@ -1,4 +1,4 @@
-"""The ABB RAPID target (postprocessors/abb_rapid) and its reader (paintcam/read_rapid.py).
+"""The ABB RAPID target (postprocessors/abb_rapid) and its reader (paintcam/verify/readers/rapid.py).
 
 Golden files: ``PAINTCAM_UPDATE_GOLDEN=1 python -m pytest tests/test_post_abb_rapid.py`` rewrites them.
 Every emitted module must pass rapidchecker (tests/checkers.py).
@@ -151,7 +151,7 @@ def test_golden_split(tmp_path):
 def test_round_trip_small(tmp_path):
     prog = small_program("demo job")
     files = _write(tmp_path, post.emit(prog, "abb_rapid", ur10_cell()))
-    rb = read_program([files[0]])           # by the extension, through paintcam.readers
+    rb = read_program([files[0]])           # by the extension, through paintcam.verify.readers
     assert rb.files == (str(files[0]),)
     assert_round_trip(prog, rb)
     assert rb.n_moves == len(prog.moves) - 1

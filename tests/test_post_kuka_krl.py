@@ -1,4 +1,4 @@
-"""The KUKA KRL target: golden files, read back with paintcam.read_krl (inline poses and poses in the .dat,
+"""The KUKA KRL target: golden files, read back with paintcam.verify.readers.krl (inline poses and poses in the .dat,
 LIN or PTP travel, C_DIS or C_VEL), splitting into DEF/DEFDAT parts, identifiers, orientations and frames,
 where the spray switches, and the reader's refusals."""
 

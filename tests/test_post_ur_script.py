@@ -1,4 +1,4 @@
-"""The ur_script target (URScript, postprocessors/ur_script) and its reader (paintcam/read_urscript.py):
+"""The ur_script target (URScript, postprocessors/ur_script) and its reader (paintcam/verify/readers/urscript.py):
 golden files, read back, splitting into def-parts, identifiers, orientation and frames, reader errors.
 
 Regenerate the golden files with ``PAINTCAM_UPDATE_GOLDEN=1 python -m pytest tests/test_post_ur_script.py``.

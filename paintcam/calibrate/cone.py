@@ -135,7 +135,7 @@ def _q(text: str) -> str:
 
 
 def profile_toml(p: SprayProfile, description: str, source: str, notes: list[str]) -> str:
-    """The profile in the format of ``paintcam.spray`` (``load_profile`` reads it back)."""
+    """The profile in the format of ``paintcam.plan.spray`` (``load_profile`` reads it back)."""
     lines = [f"# {n}" for n in notes]
     lines += [
         f"name = {_q(p.name)}",

@@ -1,6 +1,6 @@
 """Synthetic calibration campaigns from a known gun: scans and videos as a scanner and a camera would see them.
 
-The deposit of one burst is the spray model of ``paintcam.spray`` (a Gaussian truncated at ``k`` sigma,
+The deposit of one burst is the spray model of ``paintcam.plan.spray`` (a Gaussian truncated at ``k`` sigma,
 optionally elliptical) times the burst's duration, with droplet graininess and non-adhesion spots
 (paper Fig. 5). The scanner adds paper texture, uneven lighting, sensor noise, a gamma encoding and 8-bit
 quantisation. The camera saturates softly at ``saturation`` intensity (the paper's camera near 0.45).

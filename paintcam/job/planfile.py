@@ -13,7 +13,7 @@ A NumPy ``.npz`` archive (``numpy.load``) with these entries; lengths in mm, tim
 ``layerK_closed``     bool (paths,): path p is a ring, sprayed back from its last point to its first
 
 Between paths the spray is off (travel). ``ds`` of a point is half the distance to each neighbour on its
-path (:meth:`paintcam.paths.Toolpath.step_lengths`).
+path (:meth:`paintcam.plan.paths.Toolpath.step_lengths`).
 """
 
 from __future__ import annotations

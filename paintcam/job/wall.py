@@ -1,7 +1,7 @@
 """A wall in stations as a job: ``paintcam plan --station-width-mm W``.
 
 A wall wider than the machine's reach (a robot on a rail or a lift) is planned as overlapping stations
-(:mod:`paintcam.stations`): left to right, each on what is still missing on its strip, faded across its
+(:mod:`paintcam.plan.stations`): left to right, each on what is still missing on its strip, faded across its
 overlap with the next. Each station is a complete job of its own, in its own canvas frame (x shifted by
 the station's ``x0_mm``), under ``JOB/stations/NN/``: plan.npz, motion.npz, the cell's checks, pictures,
 report.json, and later its programs. The wall folder holds the stitched wall: report.json (the stations,

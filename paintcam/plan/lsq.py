@@ -28,7 +28,7 @@ that lowers ``f`` by less than ``ftol`` of itself. ``--lsq-iterations N`` (``Pla
 sets ``iterations_per_layer = N`` and ``max_iterations = 3 N``.
 
 Matrix-free: ``A_k t`` splats the dwells and convolves them with the stroke
-(:class:`paintcam.timing.DepositOperator`); ``A_k^T`` is the adjoint. Multi-resolution: a stroke wider than
+(:class:`paintcam.plan.timing.DepositOperator`); ``A_k^T`` is the adjoint. Multi-resolution: a stroke wider than
 ``2 * coarse_sigma_px`` pixels per sigma is splatted and convolved on a grid ``m`` times coarser (about
 ``coarse_sigma_px`` pixels per sigma) and interpolated bilinearly to the canvas; its adjoint is exact too.
 """

@@ -3,7 +3,7 @@
 Layers go from the largest stroke to the smallest.
 
 - ``--solver lsq`` (default): every layer gets serpentine lines over the picture's ink, spaced
-  ``spacing_sigma`` of its stroke (the finest) or ``large_spacing_sigma`` (the others), and all layers' dwells are solved together (:mod:`paintcam.lsq`); points
+  ``spacing_sigma`` of its stroke (the finest) or ``large_spacing_sigma`` (the others), and all layers' dwells are solved together (:mod:`paintcam.plan.lsq`); points
   the optimiser switches off split the lines into spray-on paths.
 - ``--solver paper``: each layer runs up to ``max_passes`` sub-iterations (passes): ITI = max(T - canvas,
   0) -> region (opened with the stroke) -> offset rings -> dwell times by the paper's critical-point solver

@@ -3,7 +3,7 @@
 Seriani et al. (2015), §4: solve ``A t ~ B`` by least squares, where each row is a *critical point* ``K``
 (a pixel) with ``A[k, i] = S(K_k - P_i)`` and ``B[k] = ITI(K_k)``, and every dwell is at least the
 speed-limit floor ``t_i >= ds_i / vmax``. The matrix is never formed: ``A t`` splats the dwells and
-convolves them with the stroke (:mod:`paintcam.canvas`), ``A^T`` is the same in reverse. The bounded least
+convolves them with the stroke (:mod:`paintcam.plan.canvas`), ``A^T`` is the same in reverse. The bounded least
 squares problem is solved by projected gradient (:func:`bounded_lsq`), warm-started across the
 refinement.
 

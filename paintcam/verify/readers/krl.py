@@ -1,4 +1,4 @@
-"""KUKA KRL (``postprocessors/kuka_krl``) -> :class:`~paintcam.readers.Readback`.
+"""KUKA KRL (``postprocessors/kuka_krl``) -> :class:`~paintcam.verify.readers.Readback`.
 
 Reads the subset the ``kuka_krl`` templates emit, and nothing else: a module is ``name.src`` (``DEF name( )``
 ... ``END``) with its ``name.dat`` (``DEFDAT name`` ... ``ENDDAT``) beside it; the main module's parts are
@@ -14,7 +14,7 @@ Statements: the INI fold (``GLOBAL INTERRUPT DECL n WHEN $STOPMESS==TRUE DO IR_S
 from the row after that motion's). One output number only: the first one used is the spray gun's.
 
 Positions are the TCP in ``$BASE`` (the canvas frame), in mm; a LIN's speed is ``$VEL.CP`` x 1000 mm/s, a
-PTP's is NaN (the axes' speed). Anything else is a :class:`~paintcam.readers.ReadError` naming file:line.
+PTP's is NaN (the axes' speed). Anything else is a :class:`~paintcam.verify.readers.ReadError` naming file:line.
 """
 
 from __future__ import annotations

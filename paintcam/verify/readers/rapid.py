@@ -1,4 +1,4 @@
-"""ABB RAPID modules -> :class:`~paintcam.readers.Readback`: the subset ``postprocessors/abb_rapid`` emits.
+"""ABB RAPID modules -> :class:`~paintcam.verify.readers.Readback`: the subset ``postprocessors/abb_rapid`` emits.
 
 One ``MODULE`` per file. Module level: ``!`` comments, ``PERS tooldata`` and ``PERS wobjdata`` declarations,
 ``PROC name()`` ... ``ENDPROC``. In a routine: ``ConfL \\Off;``, ``ConfJ \\Off;``, ``SetDO signal, 0|1;``,

@@ -1,4 +1,4 @@
-"""URScript (``postprocessors/ur_script``) -> :class:`~paintcam.readers.Readback`, for ``paintcam verify``.
+"""URScript (``postprocessors/ur_script``) -> :class:`~paintcam.verify.readers.Readback`, for ``paintcam verify``.
 
 Reads exactly the subset the ur_script template emits, one statement per line:
 
@@ -13,7 +13,7 @@ Reads exactly the subset the ur_script template emits, one statement per line:
   executes it when the robot enters the previous move's blend;
 - ``sleep(t)``: a dwell of t seconds.
 
-Anything else is a :class:`~paintcam.readers.ReadError` naming the file and line. Lengths come back in mm,
+Anything else is a :class:`~paintcam.verify.readers.ReadError` naming the file and line. Lengths come back in mm,
 speeds in mm/s.
 """
 
