@@ -158,6 +158,7 @@ def _cell(tmp_path: Path, text: str) -> Path:
 
 
 GOOD_ROBOT = UR10.read_text()
+GANTRY = (ROOT / "samples" / "cells" / "gantry.toml").read_text()
 BAD_CELLS = [
     ("missing-robot", GOOD_ROBOT.replace('urdf = "example-robot-data:ur10"', '# no urdf'), "no robot"),
     ("missing-urdf-file", GOOD_ROBOT.replace('"example-robot-data:ur10"', '"nowhere/ur.urdf"'), "no such file"),
@@ -176,6 +177,16 @@ BAD_CELLS = [
     ("gantry-zero-accel", (ROOT / "samples" / "cells" / "gantry.toml").read_text().replace("[5000, 5000, 3000]",
                                                                                           "[5000, 0, 3000]"),
      "'axes.accel_mm_s2' must be positive"),
+    ("gantry-travel-two-axes", GANTRY.replace("travel_mm = [[0, 2000], [0, 2000], [0, 400]]",
+                                              "travel_mm = [[0, 2000], [0, 2000]]"),
+     "'axes.travel_mm' must be [[xmin, xmax], [ymin, ymax], [zmin, zmax]]"),
+    ("gantry-travel-reversed", GANTRY.replace("[[0, 2000], [0, 2000], [0, 400]]", "[[0, 2000], [2000, 0], [0, 400]]"),
+     "'axes.travel_mm': every range must be (min, max) with min < max"),
+    ("envelope-not-three", GOOD_ROBOT.replace("[[-200, 1800], [-200, 1400], [0, 600]]", "[[-200, 1800], [0, 600]]"),
+     "'safety.envelope_mm' must be [[xmin, xmax], [ymin, ymax], [zmin, zmax]]"),
+    ("envelope-reversed", GOOD_ROBOT.replace("[[-200, 1800], [-200, 1400], [0, 600]]",
+                                             "[[-200, 1800], [1400, -200], [0, 600]]"),
+     "'safety.envelope_mm': every range must be (min, max) with min < max"),
 ]
 
 

@@ -96,6 +96,16 @@ def _num(where: str, key: str, value: Any, n: int | None = None, positive: bool 
     return tuple(out) if isinstance(value, list) else out[0]
 
 
+def _ranges(where: str, key: str, value: Any) -> tuple[tuple[float, float], ...]:
+    """Three (min, max) ranges in mm, x, y and z: an envelope or the axes' travel."""
+    if not (isinstance(value, list) and len(value) == 3):
+        raise InputError(f"{where}: '{key}' must be [[xmin, xmax], [ymin, ymax], [zmin, zmax]]")
+    ranges = tuple(_num(where, key, r, 2) for r in value)
+    if any(lo >= hi for lo, hi in ranges):
+        raise InputError(f"{where}: '{key}': every range must be (min, max) with min < max")
+    return ranges
+
+
 _KEYS = {
     "top": {"name", "kind", "description", "robot", "base", "tool", "limits", "safety", "axes", "painting"},
     "painting": {"speed_mm_s", "loop_iterations"},
@@ -171,12 +181,7 @@ def load_cell(path: str | Path) -> Cell:
         raise InputError(f"{where}: 'safety.min_standoff_mm' must be >= 0, not {min_standoff:g}")
     envelope = None
     if "envelope_mm" in safety:
-        env = safety["envelope_mm"]
-        if not (isinstance(env, list) and len(env) == 3):
-            raise InputError(f"{where}: 'safety.envelope_mm' must be [[xmin, xmax], [ymin, ymax], [zmin, zmax]]")
-        envelope = tuple(_num(where, "safety.envelope_mm", e, 2) for e in env)
-        if any(lo >= hi for lo, hi in envelope):
-            raise InputError(f"{where}: 'safety.envelope_mm': every range must be (min, max) with min < max")
+        envelope = _ranges(where, "safety.envelope_mm", safety["envelope_mm"])
     manip = _num(where, "safety.manipulability_min", safety.get("manipulability_min", 0.01))
     painting = _painting(where, raw.get("painting", {}))
     if kind == "gantry":
@@ -186,12 +191,7 @@ def load_cell(path: str | Path) -> Cell:
         for key in ("travel_mm", "speed_mm_s", "accel_mm_s2", "jerk_mm_s3"):
             if key not in axes:
                 raise InputError(f"{where}: missing key 'axes.{key}'")
-        travel = axes["travel_mm"]
-        if not (isinstance(travel, list) and len(travel) == 3):
-            raise InputError(f"{where}: 'axes.travel_mm' must be [[xmin, xmax], [ymin, ymax], [zmin, zmax]]")
-        travel_t = tuple(_num(where, "axes.travel_mm", t, 2) for t in travel)
-        if any(lo >= hi for lo, hi in travel_t):
-            raise InputError(f"{where}: 'axes.travel_mm': every range must be (min, max) with min < max")
+        travel_t = _ranges(where, "axes.travel_mm", axes["travel_mm"])
         limits = Limits(*(_num(where, f"axes.{k}", axes[k], 3, positive=True)
                           for k in ("speed_mm_s", "accel_mm_s2", "jerk_mm_s3")))
         validate_limits(limits, where)
