@@ -19,7 +19,7 @@ from ..base import InputError, ResourceError
 
 __all__ = ["Target", "check_memory", "estimate_memory_bytes", "load_gray", "make_target"]
 
-# Peak memory of planning, per canvas pixel, measured with benchmarks/plan_800.py (see docs/benchmarks.md)
+# Peak memory of planning, per canvas pixel, measured with benchmarks/scale.py (see docs/benchmarks.md)
 # and rounded up: float32/float64 maps for the canvas, the iteration target, deposits, the solver.
 BYTES_PER_PIXEL = 400
 
