@@ -47,7 +47,7 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
 
     ``width_mm``: canvas width (default: one mm per image pixel); ``px_per_mm``: canvas grid density.
     ``auto``: choose the strokes (``settings.strokes_mm`` is ignored); the raster baseline comes with it.
-    ``cell``: a robot cell TOML (default: :func:`paintcam.motion.cell.default_gantry`); ``motion``: valve delay and
+    ``cell``: a robot cell TOML (default: :func:`paintcam.motion.default_gantry`); ``motion``: valve delay and
     loop options of the motion stage (None: the defaults; ``MotionOptions(enabled=False)`` skips it).
     ``stations``: split the wall into overlapping stations, each a job of its own under
     ``out_dir/stations/NN/`` (:func:`paintcam.job.wall.plan_wall`); None: one piece.
