@@ -36,7 +36,8 @@ def test_golden_gcode(tmp_path):
     text = e.files["demo_job.ngc"]
     # the dialect of DESIGN.md section 4
     assert text.splitlines()[3].startswith("G21 G90")
-    assert "M3" in text and "M5" in text and "G4 P0.25" in text and text.rstrip().endswith("M2\n%")
+    assert "M62 P0" in text and "M63 P0" in text and "G4 P0.25" in text and text.rstrip().endswith("M2\n%")
+    assert "M3" not in text.split() and "M5" not in text.split()
     # F in mm/min: the first ring side is 100 mm/s
     assert "G1 X110 Y200 Z65 F6000" in text
 
@@ -217,16 +218,29 @@ def test_no_program_file_is_ever_half_written(tmp_path, monkeypatch):
 
 
 def _canon_rows(text: str) -> list[tuple]:
+    """rs274's canonical calls as rows; the spray is output 0: a motion-synchronised one (M62/M63) takes
+    effect when the next move starts, an immediate one (M64/M65) at once, as LinuxCNC runs them."""
     from checkers import canon_moves
 
-    rows = []
+    rows, on, pending = [], False, None
     for m in canon_moves(text):
+        if m["kind"] == "output":
+            assert m["index"] == 0, m
+            if m["sync"]:
+                pending = m["on"]
+                continue
+            pending = None
+            if m["on"] != on:
+                on = m["on"]
+                rows.append(("spray_on",) if on else ("spray_off",))
         if m["kind"] in ("feed", "traverse"):
+            if pending is not None and pending != on:
+                on = pending
+                rows.append(("spray_on",) if on else ("spray_off",))
+            pending = None
             rows.append((m["kind"], *np.round(m["xyz"], 3), round(m.get("feed", 0.0), 1)))
         elif m["kind"] == "dwell":
             rows.append(("dwell", m["seconds"]))
-        elif m["kind"] in ("spindle_on", "spindle_off"):
-            rows.append((m["kind"],))
     return rows
 
 
@@ -235,7 +249,7 @@ def _our_rows(rb) -> list[tuple]:
     for i in range(len(rb.xyz_mm)):
         if bool(rb.spray[i]) != on:
             on = bool(rb.spray[i])
-            rows.append(("spindle_on",) if on else ("spindle_off",))
+            rows.append(("spray_on",) if on else ("spray_off",))
         if rb.is_dwell[i]:
             rows.append(("dwell", float(rb.dwell_s[i])))
         else:
@@ -250,9 +264,11 @@ def test_rs274_accepts_the_program_and_reads_it_as_we_do(tmp_path):
     main = _write(tmp_path, post.emit(small_program("demo job"), "gcode", gantry_cell()))
     out = run_rs274(main)
     ours, theirs = _our_rows(read_program([main])), _canon_rows(out.stdout)
-    # rs274 repeats no spindle state; ours switches once more at the end (M5 after M5 is no change)
     assert theirs == ours
-    assert theirs.count(("spindle_on",)) == 3 and ("dwell", 0.25) in theirs
+    assert theirs.count(("spray_on",)) == 3 and ("dwell", 0.25) in theirs
+    # the spot burst is sprayed by immediate outputs (a queued one would only switch after the dwell)
+    text = main.read_text()
+    assert "M64 P0\nG4 P0.25\nM65 P0" in text
 
 
 def test_rs274_runs_the_split_program_with_its_subroutine_files(tmp_path):

@@ -45,7 +45,8 @@ def test_run_writes_and_verifies_every_target(job):
         files = sorted((job / "programs" / target).iterdir())
         assert [f.name for f in files] == p["files"] == sorted(p["files"]) and p["main"] in p["files"]
         assert v["passed"], (target, v["problems"])
-        assert v["rmse_vs_executed"] <= 0.002, target
+        assert v["rmse_vs_executed"] <= v["bounds"]["rmse_vs_executed"] == 0.005, target
+        assert v["ideal"]["rmse_vs_executed"] <= 0.005, target
         assert abs(v["time_s"] - report["execution"]["time_s"]) <= 0.01 * report["execution"]["time_s"], target
         # the program paints the picture as well as the plan does
         assert abs(v["rmse_vs_target"] - report["quality"]["rmse"]) < 0.01, target

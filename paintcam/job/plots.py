@@ -166,13 +166,17 @@ def front_figure(candidates: list[dict], raster: dict, chosen: list[float], rmse
 
 
 def verify_figure(plan: Plan, program_canvas: np.ndarray, planned: np.ndarray, executed: np.ndarray | None,
-                  title: str):
-    """The dry run: the canvas the program paints, and its difference from the plan's (and the executed
-    motion's) canvas, red where the program paints more."""
+                  title: str, ideal: np.ndarray | None = None, speed_ratio: np.ndarray | None = None):
+    """The dry run: the canvas the program paints on its controller model, its difference from the plan's
+    and the executed motion's canvas (the dose-error map, red where the program paints more), that from
+    the ideal controller's, and the histogram of achieved over programmed speed per move."""
     diffs = [("program - plan", program_canvas - planned)]
     if executed is not None:
         diffs.append(("program - executed motion", program_canvas - executed))
-    fig, axes = plt.subplots(1, 1 + len(diffs), figsize=(4.2 * (1 + len(diffs)), 4.4), dpi=110, squeeze=False)
+    if ideal is not None:
+        diffs.append(("modelled - ideal controller", program_canvas - ideal))
+    panels = 1 + len(diffs) + (speed_ratio is not None)
+    fig, axes = plt.subplots(1, panels, figsize=(4.2 * panels, 4.4), dpi=110, squeeze=False)
     _show(axes[0, 0], program_canvas, plan, "canvas the program paints")
     extent = (0, plan.width_px / plan.px_per_mm, 0, plan.height_px / plan.px_per_mm)
     for ax, (name, d) in zip(axes[0, 1:], diffs):
@@ -183,6 +187,16 @@ def verify_figure(plan: Plan, program_canvas: np.ndarray, planned: np.ndarray, e
         ax.set_xlabel("x (mm)", fontsize=8)
         ax.tick_params(labelsize=7)
         fig.colorbar(shown, ax=ax, fraction=0.046, pad=0.04).set_label("intensity difference", fontsize=8)
+    if speed_ratio is not None:
+        ax = axes[0, -1]
+        r = np.clip(speed_ratio, 0.0, 1.2)
+        ax.hist(r, bins=60, range=(0.0, 1.2), color="tab:blue")
+        ax.set_yscale("log")
+        ax.set_xlabel("achieved / programmed speed, per move", fontsize=8)
+        ax.set_ylabel("moves", fontsize=8)
+        below = 100.0 * float(np.mean(speed_ratio < 0.9)) if len(speed_ratio) else 0.0
+        ax.set_title(f"{below:.1f} % of {len(speed_ratio):,} moves below 90 % of their speed", fontsize=9)
+        ax.tick_params(labelsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig

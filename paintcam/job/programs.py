@@ -25,6 +25,9 @@ SHIPPED_TARGETS = ("gcode", "abb_rapid", "kuka_krl", "ur_script")
 # a program read back must paint the executed motion's canvas within this RMSE, and take its time within this
 ROUND_TRIP_RMSE = 0.002
 TIME_TOLERANCE = 0.01
+# on the target's controller model (issue 16's bars for speed mode)
+MODELLED_RMSE = 0.005
+MODELLED_TIME_TOLERANCE = 0.02
 # paint at a standoff no layer has, above float rounding (a spray switch inside a move left 5.6e-17 s)
 UNMATCHED_SPRAY_S = 1e-9
 
@@ -108,7 +111,7 @@ def _render(job: Path, targets: list[str], post_dir: str | Path | None, name: st
             progress: Progress | None, accept_findings: bool = False) -> tuple[dict[str, Any], list, list[str]]:
     """The job's report, per target its Program and rendered files, and the cell findings' warnings;
     writes nothing."""
-    from ..post import ProgramSettings, build_program, emit, load_profile
+    from ..post import FitSettings, ProgramSettings, build_program, emit, fit_to_controller, load_profile
     from .motionfile import read_motion_file
 
     if not job.is_dir():
@@ -129,7 +132,12 @@ def _render(job: Path, targets: list[str], post_dir: str | Path | None, name: st
                                    travel_speed_mm_s=min(cell.limits.speed_mm_s) / 4.0,
                                    merge_speed_tolerance=profile["limits.merge_speed_tolerance"])
         program = build_program(job_name, meta, layers, report["layers"], settings)
-        emitted.append((target, program, emit(program, target, cell, post_dir, job_name)))
+        program, fit = fit_to_controller(program, profile.controller, cell, FitSettings(
+            chord_mm=profile["limits.chord_mm"], min_speed_mm_s=profile["limits.min_speed_mm_s"],
+            max_speed_mm_s=profile["limits.max_speed_mm_s"]))
+        em = emit(program, target, cell, post_dir, job_name)
+        em.meta["fit"] = fit
+        emitted.append((target, program, em))
     return report, emitted, warnings
 
 
@@ -144,7 +152,9 @@ def _write_rendered(job: Path, report: dict[str, Any], emitted: list, warnings: 
                        "moves": len(program.moves), "time_s": program.time_s,
                        "lines": sum(t.count("\n") for t in em.files.values()),
                        "bytes": sum(len(t) for t in em.files.values()),
-                       "warnings": warnings + em.meta.get("warnings", [])}
+                       "warnings": warnings + em.meta.get("warnings", []),
+                       "controller": em.meta.get("controller", {}),
+                       "fit": em.meta.get("fit", {})}
     report.setdefault("programs", {}).update(out)
     write_json(job / "report.json", report)
     return out
@@ -242,10 +252,26 @@ def _executed_canvas(job: Path, plan) -> tuple[np.ndarray, float]:
     return canvas, float(meta.get("time_s", sum(lm.time_s for lm in lms.values())))
 
 
+def _controller(report: dict[str, Any], label: str):
+    """The controller model of the program in ``programs/<label>``: the one its profile declared when it was
+    posted, else the shipped target's of that name, else the ideal one (with a note that says so)."""
+    from ..motion import Controller
+    from ..post import load_profile
+
+    table = report.get("programs", {}).get(label, {}).get("controller")
+    if table:
+        return Controller(**table), "from the profile the program was posted with"
+    if label in SHIPPED_TARGETS:
+        return load_profile(label).controller, f"the shipped {label} profile's"
+    return Controller(), "no controller model known for this program: every move at its programmed speed"
+
+
 def verify_job(programs: list[str | Path], job_dir: str | Path, progress: Progress | None = None) -> dict[str, Any]:
     """Read each program (a main file; its parts are found beside it), simulate it, compare. Writes
-    ``JOB_DIR/verify_<label>.png`` and ``report.json``'s ``verify``. ``passed``: the program paints the
-    executed motion's canvas within RMSE 0.002 and takes its time within 1 %."""
+    ``JOB_DIR/verify_<label>.png`` and ``report.json``'s ``verify``. Each program runs through its target's
+    controller model (the profile's ``[controller]``) and through the ideal one (every move at its
+    programmed speed, under ``ideal``). ``passed``: on its controller model the program paints the executed
+    motion's canvas within RMSE 0.005 and takes its time within 2 % (with no model: 0.002 and 1 %)."""
     from ..plan import simulate as plan_canvases
     from ..verify import compare, read_program, simulate
     from . import plots
@@ -272,28 +298,47 @@ def verify_job(programs: list[str | Path], job_dir: str | Path, progress: Progre
             progress(f"{label}: reading", i / len(programs))
         t0 = time.perf_counter()
         rb = read_program([path])
-        sim = simulate(rb, strokes, plan.shape, plan.px_per_mm, cell, float(meta.get("valve_on_delay_s", 0.0)),
-                       float(meta.get("valve_off_delay_s", 0.0)))
+        controller, model_note = _controller(report, label)
+        delays = (float(meta.get("valve_on_delay_s", 0.0)), float(meta.get("valve_off_delay_s", 0.0)))
+        ideal = simulate(rb, strokes, plan.shape, plan.px_per_mm, cell, *delays)
+        sim = simulate(rb, strokes, plan.shape, plan.px_per_mm, cell, *delays, controller=controller)
         fig = compare(sim, target, planned, executed, plan.px_per_mm, plan.paint_time_s, executed_time)
+        fig["ideal"] = {k: v for k, v in compare(ideal, target, planned, executed, plan.px_per_mm, plan.paint_time_s,
+                                                 executed_time).items() if k != "plan_paint_time_s"}
+        fig["ideal"]["time_vs_executed"] = ideal.time_s / executed_time - 1.0 if executed_time else None
+        fig["controller"] = {"name": controller.name, "source": controller.source, "note": model_note,
+                             **sim.controller}
+        fig["rmse_modelled_vs_ideal"] = float(np.sqrt(np.mean((sim.canvas.astype(np.float64) - ideal.canvas) ** 2)))
         fig["program"] = str(path)
         fig["files_read"] = len(rb.files)
         fig["moves"] = rb.n_moves
         fig["time_vs_executed"] = sim.time_s / executed_time - 1.0 if executed_time else None
+        rmse_bound, time_bound = (ROUND_TRIP_RMSE, TIME_TOLERANCE) if controller.ideal else (
+            MODELLED_RMSE, MODELLED_TIME_TOLERANCE)
+        fig["bounds"] = {"rmse_vs_executed": rmse_bound, "time_vs_executed": time_bound}
         problems = []
-        if fig["rmse_vs_executed"] > ROUND_TRIP_RMSE:
-            problems.append(f"paints the executed motion's canvas only within RMSE {fig['rmse_vs_executed']:.4f} "
-                            f"(bound {ROUND_TRIP_RMSE})")
-        if fig["time_vs_executed"] is not None and abs(fig["time_vs_executed"]) > TIME_TOLERANCE:
-            problems.append(f"takes {sim.time_s:,.1f} s against the motion's {executed_time:,.1f} s")
+        on = "" if controller.ideal else f" on its controller model ({controller.name})"
+        if fig["rmse_vs_executed"] > rmse_bound:
+            problems.append(f"paints the executed motion's canvas only within RMSE {fig['rmse_vs_executed']:.4f}{on} "
+                            f"(bound {rmse_bound})")
+        if fig["time_vs_executed"] is not None and abs(fig["time_vs_executed"]) > time_bound:
+            problems.append(f"takes {sim.time_s:,.1f} s{on} against the motion's {executed_time:,.1f} s "
+                            f"(bound {100 * time_bound:g} %)")
         if sim.unmatched_spray_s > UNMATCHED_SPRAY_S:
             problems.append(f"sprays {sim.unmatched_spray_s:.2f} s at standoffs no layer has")
+        stops = sim.controller.get("predicted_stops", 0)
+        if stops:
+            fig.setdefault("warnings", []).append(
+                f"{stops:,} stops the program did not ask for{on}: " + ", ".join(
+                    f"{k.replace('_', ' ')} {v:,}" for k, v in sim.controller["stops"].items() if v))
         fig["passed"] = not problems
         fig["problems"] = problems
         fig["compute_s"] = time.perf_counter() - t0
         picture = f"verify_{label}.png"
         write_figure(job / picture, plots.verify_figure(
             plan, sim.canvas, planned, executed,
-            f"dry run of {path.name}: {sim.time_s:,.0f} s, RMSE vs target {fig['rmse_vs_target']:.4f}"))
+            f"dry run of {path.name} on {controller.name}: {sim.time_s:,.0f} s, RMSE vs target "
+            f"{fig['rmse_vs_target']:.4f}", None if controller.ideal else ideal.canvas, sim.speed_ratio))
         fig["picture"] = picture
         results[label] = fig
     report = _report(job)

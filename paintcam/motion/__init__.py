@@ -34,6 +34,15 @@ from .cell import (
     reach_map,
     reachable,
 )
+from .controller import (
+    STOP_REASONS,
+    Controller,
+    MoveTiming,
+    controller_from_table,
+    position_at,
+    sample_timing,
+    time_moves,
+)
 from .execution import Execution, execute
 from .trajectory import (
     KIND_NAMES,
@@ -54,16 +63,20 @@ from .trajectory import (
 __all__ = [
     "KIND_NAMES",
     "REACH_CODES",
+    "STOP_REASONS",
     "Cell",
+    "Controller",
     "Execution",
     "Finding",
     "LayerMotion",
     "Limits",
     "Motion",
     "MotionSettings",
+    "MoveTiming",
     "Samples",
     "check_motion",
     "check_standoffs",
+    "controller_from_table",
     "default_gantry",
     "execute",
     "executed_canvas",
@@ -72,9 +85,12 @@ __all__ = [
     "load_cell",
     "moves",
     "plan_motion",
+    "position_at",
     "reach_figure",
     "reach_map",
     "reachable",
     "sample",
+    "sample_timing",
+    "time_moves",
     "validate_limits",
 ]

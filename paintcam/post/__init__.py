@@ -15,12 +15,14 @@ atomically, the folder swapped in whole.
 
 Inside: ``program`` (the Program and its verbs), ``orient`` (orientation conversions: rotation matrices,
 roll-pitch-yaw, quaternions, rotation vectors), ``postprocessor`` (profiles, pre-flight, rendering,
-splitting, writing). This stage imports only :mod:`paintcam.base`: it knows nothing of the plan.
+splitting, writing). This stage imports only :mod:`paintcam.motion` (the controller model, ``fit``) and :mod:`paintcam.base`: it
+knows nothing of the plan.
 """
 
 from __future__ import annotations
 
 from . import orient
+from .fit import FitSettings, fit_to_controller
 from .postprocessor import (
     FIELDS,
     Emitted,
@@ -51,7 +53,7 @@ from .program import (
 )
 
 __all__ = [
-    "FIELDS", "Comment", "Dwell", "Emitted", "Finding", "Instruction", "LayerInfo", "MoveJ", "MoveL",
+    "FIELDS", "Comment", "Dwell", "Emitted", "Finding", "FitSettings", "Instruction", "LayerInfo", "MoveJ", "MoveL",
     "PostError", "Profile", "Program", "ProgramSettings", "SprayOff", "SprayOn", "advisories", "build_program",
-    "emit", "identifier", "known_targets", "load_profile", "orient", "preflight", "render", "write_programs",
+    "emit", "fit_to_controller", "identifier", "known_targets", "load_profile", "orient", "preflight", "render", "write_programs",
 ]

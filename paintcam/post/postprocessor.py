@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..base import InputError, data_dir
+from ..motion import Controller, controller_from_table
 from . import orient
 from .program import Program
 
@@ -62,6 +63,7 @@ FIELDS: dict[str, tuple[type, Any, str]] = {
     "limits.blend_fraction": (float, 0.4, "blend at most this fraction of the shorter neighbouring segment"),
     "limits.merge_speed_tolerance": (float, 0.01, "straight moves in a row whose speeds differ by at most this "
                                       "fraction become one move (0: never)"),
+    "limits.chord_mm": (float, 0.2, "moves merged for the controller pass within this of the points they replace, mm"),
     "limits.min_speed_mm_s": (float, 0.01, "slowest speed the controller takes, mm/s"),
     "limits.min_move_time_s": (float, 0.0, "the shortest move the controller runs at its programmed speed (its "
                                "interpolation or look-ahead cycle), s; shorter ones are reported (0: no check)"),
@@ -90,6 +92,7 @@ class Profile:
     options: dict[str, Any]
     source: Path
     template_dirs: tuple[Path, ...]
+    controller: Controller = field(default_factory=Controller)   # [controller]: the model paintcam verify runs the program through
 
     def __getitem__(self, key: str) -> Any:
         return self.values[key]
@@ -100,7 +103,7 @@ def _flatten(table: dict, where: str) -> dict[str, Any]:
     for section, body in table.items():
         if section == "extends":
             continue
-        if section in ("options", "choices"):
+        if section in ("options", "choices", "controller"):
             if not isinstance(body, dict):
                 raise PostError(f"{where}: [{section}] must be a table")
             out[section] = body
@@ -182,9 +185,13 @@ def load_profile(target: str, post_dir: str | Path | None = None) -> Profile:
     options: dict[str, Any] = {}
     choices: dict[str, list] = {}
     declared: dict[str, Path] = {}
+    controller_table: dict[str, Any] = {}
     for raw, src in reversed(chain):   # base first, the user's last
         flat = _flatten(raw, str(src))
         for key, value in flat.items():
+            if key == "controller":
+                controller_table.update(value)
+                continue
             if key == "choices":
                 for ck, cv in value.items():
                     if not isinstance(cv, list) or not cv:
@@ -211,7 +218,12 @@ def load_profile(target: str, post_dir: str | Path | None = None) -> Profile:
                             f"{', '.join(repr(a) for a in allowed)}")
     _validate(values, src)
     values["target.name"] = target
-    return Profile(target, values, options, src, tuple(dict.fromkeys(s.parent.parent for _, s in chain)))
+    try:
+        controller = controller_from_table(controller_table, str(src)) if controller_table else Controller()
+    except (TypeError, ValueError) as exc:
+        raise PostError(str(exc)) from None
+    return Profile(target, values, options, src, tuple(dict.fromkeys(s.parent.parent for _, s in chain)),
+                   controller)
 
 
 def _validate(v: dict[str, Any], src: Path) -> None:
@@ -634,4 +646,5 @@ def emit(program: Program, target: str, cell, post_dir: str | Path | None = None
         raise InputError(f"target {target}: pre-flight check failed: {findings[0]}{more}; nothing was written")
     emitted = render(program, profile, cell, job_name)
     emitted.meta["warnings"] = advisories(program, profile)
+    emitted.meta["controller"] = profile.controller.as_dict()
     return emitted

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ..motion import Controller, position_at, time_moves
 from ..plan import Stroke, convolve, mm_to_px, quality, splat, stroke_kernel
 from .readers.readback import Readback
 
@@ -53,24 +54,14 @@ class Simulated:
     spray_time_s: float         # time the paint is on
     unmatched_spray_s: float    # paint on at a standoff no layer has (deposited with the nearest layer's stroke)
     per_layer_s: tuple[float, ...] = ()
+    controller: dict[str, Any] = field(default_factory=dict)   # the model's figures (empty: the ideal model)
+    speed_ratio: np.ndarray | None = None   # per straight move: achieved mean speed / programmed
 
 
-def simulate(rb: Readback, strokes: list[Stroke], shape: tuple[int, int], px_per_mm: float, cell,
-             valve_on_delay_s: float = 0.0, valve_off_delay_s: float = 0.0) -> Simulated:
-    """The canvas the program paints. ``strokes``: the plan's layers in painting order (their standoffs
-    pick the stroke of every move); ``shape``: (rows, cols) of the canvas grid."""
-    dt = row_times(rb, cell)
-    t_end = np.cumsum(dt)
-    t_start = t_end - dt
-    total = float(t_end[-1]) if len(t_end) else 0.0
-    # the commands switch at the start of a row; the paint follows after the valve delay
-    state = rb.spray.astype(np.int8)
-    change = np.diff(state, prepend=0)
-    on_t = t_start[change == 1] + valve_on_delay_s
-    off_t = t_start[change == -1] + valve_off_delay_s
+def _paint_on_function(on_t: np.ndarray, off_t: np.ndarray, total: float, off_delay: float):
+    """F(t): the paint-on time up to t, piecewise linear through the on and off times."""
     if len(off_t) < len(on_t):
-        off_t = np.append(off_t, total + valve_off_delay_s)
-    # cumulative paint-on time F(t), piecewise linear through the intervals' ends
+        off_t = np.append(off_t, total + off_delay)
     on_t, off_t = on_t[: len(off_t)], off_t[: len(on_t)]
     knots_t = np.column_stack([on_t, off_t]).ravel()
     knots_f = np.column_stack([np.concatenate([[0.0], np.cumsum(off_t - on_t)[:-1]]),
@@ -81,37 +72,146 @@ def simulate(rb: Readback, strokes: list[Stroke], shape: tuple[int, int], px_per
             return np.zeros_like(t)
         return np.interp(t, knots_t, knots_f, left=0.0, right=float(knots_f[-1]))
 
+    return paint_on
+
+
+class _Deposit:
+    """Paint pieces (points in mm, standoff in z, weights in s) gathered per layer, then one convolution
+    per layer's stroke."""
+
+    def __init__(self, strokes: list[Stroke], shape: tuple[int, int], px_per_mm: float) -> None:
+        self.strokes, self.shape, self.px_per_mm = strokes, shape, px_per_mm
+        self.standoffs = np.array([s.standoff_mm for s in strokes])
+        self.grids = [np.zeros(shape, np.float64) for _ in strokes]
+        self.per_layer = np.zeros(len(strokes))
+        self.unmatched = 0.0
+        self.total = 0.0
+
+    def add(self, pts: np.ndarray, weight: np.ndarray) -> None:
+        keep = weight > 0
+        pts, weight = pts[keep], weight[keep]
+        self.total += float(weight.sum())
+        if not len(self.strokes) or not len(weight):
+            return
+        nearest = np.argmin(np.abs(pts[:, 2:3] - self.standoffs[None, :]), axis=1)
+        far = np.abs(pts[:, 2] - self.standoffs[nearest]) > 0.5
+        self.unmatched += float(weight[far].sum())
+        for k in range(len(self.strokes)):
+            sel = nearest == k
+            if sel.any():
+                self.per_layer[k] += float(weight[sel].sum())
+                self.grids[k] += splat(mm_to_px(pts[sel, :2], self.px_per_mm), weight[sel], self.shape)
+
+    def canvas(self) -> np.ndarray:
+        canvas = np.zeros(self.shape, np.float32)
+        for k, stroke in enumerate(self.strokes):
+            if self.per_layer[k] > 0:
+                canvas = np.minimum(canvas + convolve(self.grids[k].astype(np.float32),
+                                                      stroke_kernel(stroke, self.px_per_mm)), 1.0)
+        return canvas
+
+
+def _pieces(p0: np.ndarray, p1: np.ndarray, ta: np.ndarray, tb: np.ndarray, px_per_mm: float):
+    """Straight pieces p0 -> p1 in time ta -> tb cut into at most half a pixel: (midpoints, start, end times)."""
+    length = np.linalg.norm((p1 - p0)[:, :2], axis=1)
+    pieces = np.maximum(1, np.ceil(length * px_per_mm * 2.0)).astype(np.int64)
+    rep = np.repeat(np.arange(len(p0)), pieces)
+    first = np.concatenate([[0], np.cumsum(pieces)[:-1]]) if len(p0) else np.zeros(0, np.int64)
+    j = np.arange(len(rep)) - first[rep]
+    n = pieces[rep]
+    dt = (tb - ta)[rep]
+    a = ta[rep] + dt * j / n
+    b = ta[rep] + dt * (j + 1) / n
+    frac = (j + 0.5) / n
+    return p0[rep] + (p1 - p0)[rep] * frac[:, None], a, b
+
+
+def _switch_times(state: np.ndarray, t_start: np.ndarray, quantum_s: float, on_delay: float, off_delay: float):
+    """The spray's on and off times: each command at the start of its row, on the output's grid, then
+    the valve's delay."""
+    change = np.diff(state.astype(np.int8), prepend=0)
+    on_t, off_t = t_start[change == 1], t_start[change == -1]
+    if quantum_s > 0:
+        on_t = np.ceil(on_t / quantum_s - 1e-9) * quantum_s
+        off_t = np.ceil(off_t / quantum_s - 1e-9) * quantum_s
+    return on_t + on_delay, off_t + off_delay
+
+
+def simulate(rb: Readback, strokes: list[Stroke], shape: tuple[int, int], px_per_mm: float, cell,
+             valve_on_delay_s: float = 0.0, valve_off_delay_s: float = 0.0,
+             controller: Controller | None = None) -> Simulated:
+    """The canvas the program paints. ``strokes``: the plan's layers in painting order (their standoffs
+    pick the stroke of every move); ``shape``: (rows, cols) of the canvas grid; ``controller``: the model
+    of the controller that runs it (None or an ideal one: every move at its programmed speed)."""
+    if controller is not None and not controller.ideal:
+        return _simulate_controller(rb, strokes, shape, px_per_mm, cell, valve_on_delay_s, valve_off_delay_s,
+                                    controller)
+    dt = row_times(rb, cell)
+    t_end = np.cumsum(dt)
+    t_start = t_end - dt
+    total = float(t_end[-1]) if len(t_end) else 0.0
+    # the commands switch at the start of a row; the paint follows after the valve delay
+    on_t, off_t = _switch_times(rb.spray, t_start, 0.0, valve_on_delay_s, valve_off_delay_s)
+    paint_on = _paint_on_function(on_t, off_t, total, valve_off_delay_s)
     on_time = paint_on(t_end) - paint_on(t_start)
     rows = np.flatnonzero(on_time > 0)
     p1 = rb.xyz_mm[rows]
     p0 = rb.xyz_mm[np.maximum(rows - 1, 0)]
-    length = np.linalg.norm((p1 - p0)[:, :2], axis=1)
-    pieces = np.maximum(1, np.ceil(length * px_per_mm * 2.0)).astype(np.int64)
-    rep = np.repeat(np.arange(len(rows)), pieces)
-    first = np.concatenate([[0], np.cumsum(pieces)[:-1]]) if len(rows) else np.zeros(0, np.int64)
-    j = np.arange(len(rep)) - first[rep]
-    n = pieces[rep]
-    ta = t_start[rows][rep] + dt[rows][rep] * j / n
-    tb = t_start[rows][rep] + dt[rows][rep] * (j + 1) / n
-    weight = paint_on(tb) - paint_on(ta)
-    frac = (j + 0.5) / n
-    pts = p0[rep] + (p1 - p0)[rep] * frac[:, None]
-    standoffs = np.array([s.standoff_mm for s in strokes])
-    canvas = np.zeros(shape, np.float32)
-    unmatched = 0.0
-    per_layer = []
-    if len(strokes):
-        nearest = np.argmin(np.abs(pts[:, 2:3] - standoffs[None, :]), axis=1)
-        far = np.abs(pts[:, 2] - standoffs[nearest]) > 0.5
-        unmatched = float(weight[far].sum())
-        for k, stroke in enumerate(strokes):
-            sel = nearest == k
-            per_layer.append(float(weight[sel].sum()))
-            if not sel.any():
-                continue
-            grid = splat(mm_to_px(pts[sel, :2], px_per_mm), weight[sel], shape)
-            canvas = np.minimum(canvas + convolve(grid, stroke_kernel(stroke, px_per_mm)), 1.0)
-    return Simulated(canvas, total, float(weight.sum()), unmatched, tuple(per_layer))
+    pts, ta, tb = _pieces(p0, p1, t_start[rows], t_end[rows], px_per_mm)
+    dep = _Deposit(strokes, shape, px_per_mm)
+    dep.add(pts, paint_on(tb) - paint_on(ta))
+    return Simulated(dep.canvas(), total, dep.total, dep.unmatched, tuple(dep.per_layer.tolist()))
+
+
+# the achieved / programmed speed bins of the report's histogram
+RATIO_BINS = (0.0, 0.5, 0.8, 0.9, 0.95, 0.99, 1.01, np.inf)
+_CHUNK = 400_000   # controller cycles sampled at once
+
+
+def _simulate_controller(rb: Readback, strokes: list[Stroke], shape: tuple[int, int], px_per_mm: float, cell,
+                         on_delay: float, off_delay: float, c: Controller) -> Simulated:
+    d = np.diff(rb.xyz_mm, axis=0, prepend=rb.xyz_mm[:1])
+    length = np.linalg.norm(d, axis=1)
+    u = np.divide(d, length[:, None], out=np.zeros_like(d), where=length[:, None] > 0)
+    speed = rb.speed_mm_s.copy()
+    rapid = np.isnan(speed)
+    if rapid.any():
+        speed[rapid] = machine_speed(cell, u[rapid])
+    accel = cell.limits.along(np.where(length[:, None] > 0, u, np.array([[1.0, 0.0, 0.0]])))[1]
+    tm = time_moves(c, rb.xyz_mm, speed, rb.blend_mm, rb.dwell_s, rb.is_dwell, accel, rb.hold)
+    total = tm.total_s
+    on_t, off_t = _switch_times(rb.spray[tm.rows], tm.t_start_s, c.io_quantum_s, on_delay, off_delay)
+    paint_on = _paint_on_function(on_t, off_t, total, off_delay)
+    dep = _Deposit(strokes, shape, px_per_mm)
+    # the TCP every interpolation cycle, straight between the samples (as the servo interpolates)
+    cycle = c.cycle_s if c.cycle_s > 0 else 0.004
+    n_samples = int(np.ceil(total / cycle)) + 1 if total > 0 else 1
+    for k0 in range(0, n_samples - 1, _CHUNK):
+        k1 = min(k0 + _CHUNK, n_samples - 1)
+        t = np.minimum(np.arange(k0, k1 + 1) * cycle, total)
+        pts, _ = position_at(tm, t)
+        ta, tb = t[:-1], t[1:]
+        on = paint_on(tb) - paint_on(ta) > 0
+        if on.any():
+            mid, a, b = _pieces(pts[:-1][on], pts[1:][on], ta[on], tb[on], px_per_mm)
+            dep.add(mid, paint_on(b) - paint_on(a))
+    # achieved against programmed speed, per straight move
+    kept_speed = rb.speed_mm_s[tm.rows]
+    straight = (tm.length_mm > 0) & np.isfinite(kept_speed) & (tm.time_s > 0)
+    ratio = tm.length_mm[straight] / tm.time_s[straight] / kept_speed[straight]
+    hist = np.histogram(ratio, bins=RATIO_BINS)[0] if len(ratio) else np.zeros(len(RATIO_BINS) - 1, int)
+    figures = {
+        "model": c.name,
+        "cycle_s": c.cycle_s,
+        "stops": tm.stops(),
+        "predicted_stops": int(sum(tm.stops().values())),
+        "skipped_moves": int(np.count_nonzero(tm.skipped)),
+        "moves_below_90pct_speed": float(np.mean(ratio < 0.9)) if len(ratio) else 0.0,
+        "speed_ratio_histogram": {"bins": [float(b) for b in RATIO_BINS[:-1]] + ["inf"],
+                                  "moves": [int(h) for h in hist]},
+        "shortest_move_s": float(tm.time_s[tm.length_mm > 0].min()) if (tm.length_mm > 0).any() else 0.0,
+    }
+    return Simulated(dep.canvas(), total, dep.total, dep.unmatched, tuple(dep.per_layer.tolist()), figures, ratio)
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,10 @@
 """G-code (``postprocessors/gcode``) -> :class:`~paintcam.verify.readers.Readback`: the dialect of DESIGN.md
-section 4 that paintcam emits."""
+section 4 that paintcam emits.
+
+The spray outputs, as LinuxCNC runs them: ``M62/M63 P<n>`` are queued with motion and take effect when the
+next move starts (after any dwell between); ``M64/M65 P<n>`` take effect at once and break blending, so
+the machine stops there; ``M3/M5`` (the spindle, a profile option) stop the machine too. ``G64 P<mm>``
+sets the blend tolerance of the moves after it, ``G61`` exact stops."""
 
 from __future__ import annotations
 
@@ -40,7 +45,9 @@ def _gcode_file(path: Path, b: ReadbackBuilder, pos: list[float], state: dict, f
             raise _error(path, lineno, raw, "not G-code paintcam emits")
         motion = None
         new = list(pos)
-        dwell = None
+        p_word = None
+        m_codes: list[int] = []
+        blend_mode = None
         for letter, value in words:
             letter = letter.upper()
             val = float(value)
@@ -51,7 +58,11 @@ def _gcode_file(path: Path, b: ReadbackBuilder, pos: list[float], state: dict, f
                     state["mode"] = int(g)
                 elif g == 4:
                     motion = 4
-                elif g in (21, 90, 94, 17, 64):
+                elif g == 64:
+                    blend_mode = 64
+                elif g == 61:
+                    blend_mode = 61
+                elif g in (21, 90, 94, 17):
                     pass
                 else:
                     raise _error(path, lineno, raw, f"G{value} is not in paintcam's dialect")
@@ -60,23 +71,35 @@ def _gcode_file(path: Path, b: ReadbackBuilder, pos: list[float], state: dict, f
             elif letter == "F":
                 state["feed"] = val / 60.0
             elif letter == "P":
-                dwell = val
+                p_word = val
             elif letter == "M":
                 mm = int(val)
-                if mm == 3:
-                    b.spray(True)
-                elif mm == 5:
-                    b.spray(False)
+                if mm in (3, 5, 62, 63, 64, 65):
+                    m_codes.append(mm)
                 elif mm in (2, 30):
                     state["ended"] = True
                 else:
                     raise _error(path, lineno, raw, f"M{value} is not in paintcam's dialect")
             else:
                 raise _error(path, lineno, raw, f"word {letter} is not in paintcam's dialect")
+        if blend_mode == 64:
+            state["blend"] = float("nan") if p_word is None else p_word
+        elif blend_mode == 61:
+            state["blend"] = 0.0
+        for mm in m_codes:
+            if mm in (3, 5):
+                b.spray(mm == 3, hold=True)
+                continue
+            if p_word is None or p_word != int(p_word) or p_word < 0:
+                raise _error(path, lineno, raw, f"M{mm} needs P<output number>")
+            out = int(p_word)
+            if state.setdefault("output", out) != out:
+                raise _error(path, lineno, raw, f"a second output; the spray is output P{state['output']}")
+            b.spray(mm in (62, 64), queued=mm in (62, 63), hold=mm in (64, 65))
         if motion == 4:
-            if dwell is None:
+            if p_word is None:
                 raise _error(path, lineno, raw, "G4 without P")
-            b.dwell_at(dwell)
+            b.dwell_at(p_word)
             continue
         if new != pos or motion in (0, 1):
             mode = motion if motion is not None else state.get("mode")
@@ -85,11 +108,13 @@ def _gcode_file(path: Path, b: ReadbackBuilder, pos: list[float], state: dict, f
             if mode == 1 and state.get("feed") is None:
                 raise _error(path, lineno, raw, "G1 before any F")
             pos[:] = new
-            b.move((pos[0], pos[1], pos[2]), float("nan") if mode == 0 else state["feed"])
+            b.move((pos[0], pos[1], pos[2]), float("nan") if mode == 0 else state["feed"],
+                   state.get("blend", float("nan")))
 
 
 def read_gcode(paths: list[Path]) -> Readback:
-    """G-code of DESIGN.md section 4: G0/G1 X Y Z F (mm/min), M3/M5, G4 P (s), o<name> call of a part file
+    """G-code of DESIGN.md section 4: G0/G1 X Y Z F (mm/min), M62/M63 or M64/M65 P<n> (or M3/M5), G4 P (s),
+    G64 P (mm) / G61, o<name> call of a part file
     in the same folder. ``paths``: the main file (part files are read where it calls them)."""
     b = ReadbackBuilder()
     pos = [0.0, 0.0, 0.0]

@@ -207,7 +207,9 @@ def _statement(mod: _Module, lineno: int, line: str, raw: str, b: ReadbackBuilde
             if m.group(4):
                 raise _error(path, lineno, raw, "paintcam writes PTP without approximation")
             speed = math.nan
-        b.move(xyz, speed)
+        approx = (m.group(4) or "").upper()
+        blend = state.get("cdis_mm", float("nan")) if approx == "C_DIS" else float("nan") if approx == "C_VEL" else 0.0
+        b.move(xyz, speed, blend)
         for _, on, _, _ in mod.triggers:
             b.spray(on)
         mod.triggers = []
@@ -227,6 +229,8 @@ def _statement(mod: _Module, lineno: int, line: str, raw: str, b: ReadbackBuilde
             if not value > 0:
                 raise _error(path, lineno, raw, "$VEL.CP must be positive")
             state["vel_m_s"] = value
+        elif m.group(1).upper() == "APO.CDIS":
+            state["cdis_mm"] = value
         return
     m = _WAIT.fullmatch(line)
     if m:
@@ -243,7 +247,8 @@ def _statement(mod: _Module, lineno: int, line: str, raw: str, b: ReadbackBuilde
     if m:
         _no_trigger(mod, "a plain $OUT")
         _output(state, int(m.group(1)), path, lineno, raw)
-        b.spray(m.group(2).upper() == "TRUE")
+        # a plain $OUT stops the advance run: the robot stops at the move before it
+        b.spray(m.group(2).upper() == "TRUE", hold=True)
         return
     m = _BAS.fullmatch(line)
     if m:

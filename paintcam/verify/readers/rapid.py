@@ -183,7 +183,10 @@ class _Run:
                 self.uses += [(path, lineno, raw, tool, "tooldata"), (path, lineno, raw, wobj, "wobjdata")]
                 if bool(g[1]) != (signal is not None):
                     raise _error(path, lineno, raw, f"{g[0]}{g[1] or ''} with{'out' if g[1] else ''} a signal and value")
-                b.move(xyz, v_tcp if linear else float("nan"))
+                zone = g[23]
+                # zonedata [finep, pzone_tcp, ...]: the TCP zone radius (mm), 0 for fine
+                blend = 0.0 if zone.lower() == "fine" else float(re.findall(_NUM, zone)[0])
+                b.move(xyz, v_tcp if linear else float("nan"), blend)
                 if signal is not None:
                     b.spray(self._switch(path, lineno, raw, signal, value))
                 continue

@@ -3,7 +3,11 @@
 A :class:`Readback` is a list of rows in execution order. Row i is one move from row i - 1's point to
 row i's (``xyz_mm``, canvas frame; z is the standoff) at ``speed_mm_s`` (NaN: a rapid or joint move, whose
 speed is the machine's), or a dwell of ``dwell_s`` where the point does not change; ``spray[i]`` is the
-spray command in force during row i. Row 0 is where the program starts. Lengths in mm, speeds in mm/s, s.
+spray command in force during row i. ``blend_mm[i]``: the blend (zone, approximation) the program gives
+at the end of row i (0: an exact stop; NaN: the controller's default, e.g. G-code's ``G64 P``);
+``hold[i]``: a command after row i stops the machine (an output not in step with motion). An output queued
+with motion (LinuxCNC's M62/M63) takes effect when the next move starts: the reader puts it there, after
+any dwell. Row 0 is where the program starts. Lengths in mm, speeds in mm/s, s.
 """
 
 from __future__ import annotations
@@ -26,6 +30,15 @@ class Readback:
     spray: np.ndarray       # (n,) bool, the command in force during the row
     files: tuple[str, ...]
     is_dwell: np.ndarray    # (n,) bool
+    blend_mm: np.ndarray | None = None   # (n,) NaN: the controller's default
+    hold: np.ndarray | None = None       # (n,) bool
+
+    def __post_init__(self) -> None:
+        n = len(self.xyz_mm)
+        if self.blend_mm is None:
+            object.__setattr__(self, "blend_mm", np.full(n, np.nan))
+        if self.hold is None:
+            object.__setattr__(self, "hold", np.zeros(n, bool))
 
     @property
     def n_moves(self) -> int:
@@ -43,10 +56,17 @@ class ReadbackBuilder:
         self.state: list[bool] = []
         self.is_dwell: list[bool] = []
         self.on = False
+        self.queued: bool | None = None
+        self.blend: list[float] = []
+        self.hold: list[bool] = []
         self.files: list[str] = []
 
-    def move(self, xyz: tuple[float, float, float], speed_mm_s: float) -> None:
+    def move(self, xyz: tuple[float, float, float], speed_mm_s: float, blend_mm: float = float("nan")) -> None:
+        if self.queued is not None:
+            self.on, self.queued = self.queued, None
         self.xyz.append(xyz)
+        self.blend.append(blend_mm)
+        self.hold.append(False)
         self.speed.append(speed_mm_s)
         self.dwell.append(0.0)
         self.state.append(self.on)
@@ -56,18 +76,33 @@ class ReadbackBuilder:
         if not self.xyz:
             raise ValueError("a dwell before the first move")
         self.xyz.append(self.xyz[-1])
+        self.blend.append(0.0)
+        self.hold.append(False)
         self.speed.append(0.0)
         self.dwell.append(time_s)
         self.state.append(self.on)
         self.is_dwell.append(True)
 
-    def spray(self, on: bool) -> None:
+    def spray(self, on: bool, queued: bool = False, hold: bool = False) -> None:
+        """Switch the spray: now (between rows), or ``queued`` with motion (from the next move on);
+        ``hold``: the command stops the machine after the last row."""
+        if queued:
+            self.queued = on
+            return
         self.on = on
+        if hold and self.hold:
+            self.hold[-1] = True
+
+    def stop(self) -> None:
+        """The last move ends in an exact stop."""
+        if self.blend:
+            self.blend[-1] = 0.0
 
     def build(self) -> Readback:
         dwell = np.array(self.dwell, float)
         return Readback(np.array(self.xyz, float).reshape(-1, 3), np.array(self.speed, float), dwell,
-                        np.array(self.state, bool), tuple(self.files), np.array(self.is_dwell, bool))
+                        np.array(self.state, bool), tuple(self.files), np.array(self.is_dwell, bool),
+                        np.array(self.blend, float), np.array(self.hold, bool))
 
 
 class ReadError(InputError):

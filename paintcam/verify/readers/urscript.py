@@ -103,7 +103,7 @@ class _Reader:
             v = float(m.group(10))
             if verb != "movej" and not v > 0:
                 raise _error(path, lineno, raw, f"{verb} at speed v = {m.group(10)}")
-            self.b.move((x, y, z), math.nan if verb == "movej" else v * 1000.0)
+            self.b.move((x, y, z), math.nan if verb == "movej" else v * 1000.0, float(m.group(11)) * 1000.0)
             return
         m = _SPRAY.fullmatch(line)
         if m:

@@ -1,0 +1,193 @@
+"""A :class:`Program` made for the controller that runs it (speed mode).
+
+A controller plans its own speed over the moves it has buffered (:mod:`paintcam.motion.controller`), so a
+program whose every move carries the plan's mean speed does not paint what the plan computed: it slows
+where speeds change, where moves are shorter than its cycle, and where its look-ahead is too short to stop
+in. :func:`fit_to_controller` changes the program so that the controller's time law reproduces the plan's
+time along the path:
+
+1. **Merge.** Consecutive straight moves of one kind, with no command between them, merge while one of them
+   is too short for the controller (its time under ``min_time_s``, or shorter than its share of the
+   look-ahead needs to stop from its speed: v² / (2 a N)) and every point they pass stays within
+   ``chord_mm`` of the merged move. The merged move takes the same time over the same path: the paint
+   moves along it by at most its length.
+2. **Speeds.** The controller model times the program; every straight move's speed is scaled by its
+   modelled time over its planned time, and again, ``iterations`` times (the motion loop does the same
+   through Ruckig). Speeds stay within [``min_speed_mm_s``, ``max_speed_mm_s``] and the machine's limit
+   along the move.
+
+Units: mm, s, mm/s. A fitted move's ``time_s`` is its programmed time (length over speed); the controller
+model's time is in the figures.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..motion import Controller, time_moves
+from .program import MoveL, Program
+
+__all__ = ["FitSettings", "fit_to_controller"]
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    chord_mm: float = 0.2            # merged moves pass within this of every point they replace
+    time_margin: float = 1.25        # a move shorter than this x the controller's shortest move merges
+    lookahead_margin: float = 1.2    # ... or shorter than this x its share of the stopping distance
+    iterations: int = 8
+    min_speed_mm_s: float = 0.01
+    max_speed_mm_s: float = 5000.0
+
+
+def _rows(program: Program, start: tuple[float, float, float]):
+    """The program's moves and dwells as controller rows (paintcam.verify's Readback layout)."""
+    xyz, speed, blend, dwell, is_dwell, index = [start], [0.0], [0.0], [0.0], [False], [-1]
+    for k, ins in enumerate(program.instructions):
+        if ins.op in ("MoveL", "MoveJ"):
+            xyz.append(ins.xyz_mm)
+            speed.append(ins.speed_mm_s)
+            blend.append(ins.blend_mm)
+            dwell.append(0.0)
+            is_dwell.append(False)
+            index.append(k)
+        elif ins.op == "Dwell":
+            xyz.append(xyz[-1])
+            speed.append(0.0)
+            blend.append(0.0)
+            dwell.append(ins.time_s)
+            is_dwell.append(True)
+            index.append(k)
+    return (np.asarray(xyz, float), np.asarray(speed, float), np.asarray(blend, float), np.asarray(dwell, float),
+            np.asarray(is_dwell, bool), np.asarray(index))
+
+
+def _accel(cell, xyz: np.ndarray) -> np.ndarray:
+    d = np.diff(xyz, axis=0, prepend=xyz[:1])
+    n = np.linalg.norm(d, axis=1)
+    u = np.divide(d, n[:, None], out=np.tile([1.0, 0.0, 0.0], (len(d), 1)), where=n[:, None] > 0)
+    return cell.limits.along(u)[1]
+
+
+def _within_chord(points: list[np.ndarray], a: np.ndarray, b: np.ndarray, chord_mm: float) -> bool:
+    ab = b - a
+    n2 = float(ab @ ab)
+    if n2 <= 0:
+        return False
+    for p in points:
+        t = float((p - a) @ ab) / n2
+        if not 0.0 < t < 1.0 or np.linalg.norm(a + t * ab - p) > chord_mm:
+            return False
+    return True
+
+
+def _merge(program: Program, c: Controller, cell, s: FitSettings) -> tuple[list, int]:
+    """Step 1 of the module docstring: the instructions with short moves merged, and how many merged."""
+    t_min = max(c.min_move_s, c.stop_below_s) * s.time_margin
+    a_path = float(min(cell.limits.accel_mm_s2)) if c.accel_mm_s2 <= 0 else c.accel_mm_s2
+    n_ahead = c.lookahead_moves if c.lookahead_moves > 0 else 0
+
+    def too_short(m: MoveL, length: float) -> bool:
+        if m.time_s < t_min:
+            return True
+        return n_ahead > 0 and length * n_ahead < s.lookahead_margin * m.speed_mm_s ** 2 / (2.0 * a_path)
+
+    out: list = []
+    merged = 0
+    position: np.ndarray | None = None   # where the last instruction's move ends
+    run_start: np.ndarray | None = None  # where the last move (in out) starts
+    run_points: list[np.ndarray] = []    # the points the last move replaced
+    for ins in program.instructions:
+        if ins.op not in ("MoveL", "MoveJ"):
+            out.append(ins)
+            if ins.op != "Comment":
+                run_start = None        # a command between moves: no merge across it
+            continue
+        p = np.asarray(ins.xyz_mm, float)
+        last = out[-1] if out else None
+        if (ins.op == "MoveL" and isinstance(last, MoveL) and run_start is not None and position is not None
+                and last.kind == ins.kind and ins.time_s > 0 and last.time_s > 0):
+            la = float(np.linalg.norm(position - run_start))
+            lb = float(np.linalg.norm(p - position))
+            if (too_short(last, la) or too_short(ins, lb)) and _within_chord(run_points + [position], run_start, p,
+                                                                          s.chord_mm):
+                total = last.time_s + ins.time_s
+                length = float(np.linalg.norm(p - run_start))
+                out[-1] = MoveL(tuple(float(v) for v in p), length / total, total, ins.blend_mm, ins.kind)
+                run_points.append(position)
+                position = p
+                merged += 1
+                continue
+        out.append(ins)
+        run_start, run_points = position, []
+        position = p
+    return out, merged
+
+
+def fit_to_controller(program: Program, controller: Controller, cell, settings: FitSettings = FitSettings(),
+                      start_xyz_mm: tuple[float, float, float] | None = None) -> tuple[Program, dict]:
+    """The program made for ``controller`` (module docstring) and the figures of the fit: moves merged, the
+    worst and the RMS relative time error per straight move before and after, the modelled time."""
+    if controller.ideal:
+        return program, {"merged_moves": 0, "iterations": 0}
+    instructions, merged = _merge(program, controller, cell, settings)
+    moves = [i for i in instructions if i.op in ("MoveL", "MoveJ")]
+    start = start_xyz_mm if start_xyz_mm is not None else (moves[0].xyz_mm if moves else (0.0, 0.0, 0.0))
+    prog = replace(program, instructions=tuple(instructions))
+    xyz, speed, blend, dwell, is_dwell, index = _rows(prog, start)
+    accel = _accel(cell, xyz)
+    d = np.diff(xyz, axis=0, prepend=xyz[:1])
+    length = np.linalg.norm(d, axis=1)
+    u = np.divide(d, length[:, None], out=np.zeros_like(d), where=length[:, None] > 0)
+    v_machine = cell.limits.along(np.where(length[:, None] > 0, u, np.array([[1.0, 0.0, 0.0]])))[0]
+    straight = np.array([k >= 0 and instructions[k].op == "MoveL" for k in index]) & (length > 0)
+    planned = np.array([instructions[k].time_s if k >= 0 and instructions[k].op in ("MoveL", "MoveJ") else 0.0
+                        for k in index])
+    straight &= planned > 0
+    hi = np.minimum(settings.max_speed_mm_s, v_machine)
+    if controller.stop_below_s > 0:
+        # never so fast that a move becomes too short to blend
+        hi = np.minimum(hi, np.where(length > 0, length / (1.05 * controller.stop_below_s), hi))
+    v = np.where(straight, np.clip(speed, settings.min_speed_mm_s, hi), speed)
+    history: list[float] = []
+    best: tuple[float, np.ndarray, object] | None = None
+    for it in range(settings.iterations + 1):
+        tm = time_moves(controller, xyz, v, blend, dwell, is_dwell, accel)
+        modelled = np.zeros(len(xyz))
+        modelled[tm.rows] = tm.time_s
+        rel = np.where(straight, modelled / np.where(planned > 0, planned, 1.0) - 1.0, 0.0)
+        rms = float(np.sqrt(np.mean(rel[straight] ** 2))) if straight.any() else 0.0
+        history.append(rms)
+        if best is None or rms < best[0]:
+            best = (rms, v.copy(), tm)
+        if it == settings.iterations:
+            break
+        # damped: a move's speed also moves its neighbours' joins
+        v = np.where(straight, np.clip(v * (1.0 + rel) ** 0.7, settings.min_speed_mm_s, hi), v)
+    assert best is not None
+    err_before = (float(np.abs(history[0])), history[0])
+    _, v, tm = best
+    modelled = np.zeros(len(xyz))
+    modelled[tm.rows] = tm.time_s
+    out = list(instructions)
+    for r, k in enumerate(index):
+        if k >= 0 and out[k].op == "MoveL" and straight[r]:
+            # the renderers write a move's speed as its length over its time: the programmed time
+            out[k] = replace(out[k], speed_mm_s=float(v[r]), time_s=float(length[r] / v[r]))
+    rel = np.where(straight, modelled / np.where(planned > 0, planned, 1.0) - 1.0, 0.0)
+    figures = {
+        "controller": controller.name,
+        "merged_moves": merged,
+        "iterations": settings.iterations,
+        "time_error_before_rms": err_before[1],
+        "time_error_after": {"worst": float(np.abs(rel).max()) if straight.any() else 0.0,
+                             "rms": float(np.sqrt(np.mean(rel[straight] ** 2))) if straight.any() else 0.0},
+        "rms_history": history,
+        "modelled_time_s": tm.total_s,
+        "predicted_stops": int(sum(tm.stops().values())),
+        "distinct_speeds": int(len(np.unique(np.round(v[straight], 3)))) if straight.any() else 0,
+    }
+    return replace(program, instructions=tuple(out)), figures
+
