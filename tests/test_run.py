@@ -46,7 +46,8 @@ def test_run_writes_and_verifies_every_target(job):
         assert [f.name for f in files] == p["files"] == sorted(p["files"]) and p["main"] in p["files"]
         assert v["passed"], (target, v["problems"])
         assert v["rmse_vs_executed"] <= v["bounds"]["rmse_vs_executed"] == 0.005, target
-        assert v["ideal"]["rmse_vs_executed"] <= 0.005, target
+        # the ideal controller's figures stand beside (the program is made for the modelled one)
+        assert v["ideal"]["rmse_vs_executed"] > 0 and v["controller"]["model"] != "ideal", target
         assert abs(v["time_s"] - report["execution"]["time_s"]) <= 0.01 * report["execution"]["time_s"], target
         # the program paints the picture as well as the plan does
         assert abs(v["rmse_vs_target"] - report["quality"]["rmse"]) < 0.01, target
@@ -132,3 +133,26 @@ def test_post_stops_at_unreachable_points_unless_accepted(job, tmp_path, capsys)
     assert code == 0
     assert "warning: 5 point(s) with finding 'singularity'" in err
     assert "warning: written despite 2 point(s) with finding 'unreachable'" in err
+
+
+def test_old_per_move_speeds_fail_the_modelled_dry_run(job, tmp_path, monkeypatch, capsys):
+    """Programs with the plan's mean speed per move, not fitted to the controller: the ideal dry run
+    passes them as it used to, the controller model does not (where the fitted ones pass, above)."""
+    import shutil
+
+    import paintcam.post
+
+    old = tmp_path / "job"
+    shutil.copytree(job, old)
+    monkeypatch.setattr(paintcam.post, "fit_to_controller", lambda program, *a, **k: (program, {}))
+    code, _, err = run(capsys, "post", old, "--target", "kuka_krl", "-q")
+    assert code == 0, err
+    main_file = old / "programs" / "kuka_krl" / "job.src"
+    code, _, err = run(capsys, "verify", main_file, "--job", old, "-q")
+    assert code != 0 and "kuka_krl" in err and "on its controller model" in err
+    v = json.loads((old / "report.json").read_text())["verify"]["kuka_krl"]
+    assert v["ideal"]["rmse_vs_executed"] <= 0.002 and abs(v["ideal"]["time_vs_executed"]) <= 0.01
+    assert v["rmse_vs_executed"] > 0.005 or abs(v["time_vs_executed"]) > 0.02
+    assert v["controller"]["stops"]["short_move"] > 0
+    fitted = json.loads((job / "report.json").read_text())["verify"]["kuka_krl"]
+    assert fitted["passed"] and fitted["controller"]["stops"]["short_move"] == 0

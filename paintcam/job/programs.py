@@ -111,7 +111,7 @@ def _render(job: Path, targets: list[str], post_dir: str | Path | None, name: st
             progress: Progress | None, accept_findings: bool = False) -> tuple[dict[str, Any], list, list[str]]:
     """The job's report, per target its Program and rendered files, and the cell findings' warnings;
     writes nothing."""
-    from ..post import FitSettings, ProgramSettings, build_program, emit, fit_to_controller, load_profile
+    from ..post import build_program, emit, fit_settings, fit_to_controller, load_profile, program_settings
     from .motionfile import read_motion_file
 
     if not job.is_dir():
@@ -128,13 +128,8 @@ def _render(job: Path, targets: list[str], post_dir: str | Path | None, name: st
         if progress:
             progress(f"{target}: program", i / len(names))
         profile = load_profile(target, post_dir)
-        settings = ProgramSettings(blend_mm=profile["limits.blend_mm"], blend_fraction=profile["limits.blend_fraction"],
-                                   travel_speed_mm_s=min(cell.limits.speed_mm_s) / 4.0,
-                                   merge_speed_tolerance=profile["limits.merge_speed_tolerance"])
-        program = build_program(job_name, meta, layers, report["layers"], settings)
-        program, fit = fit_to_controller(program, profile.controller, cell, FitSettings(
-            chord_mm=profile["limits.chord_mm"], min_speed_mm_s=profile["limits.min_speed_mm_s"],
-            max_speed_mm_s=profile["limits.max_speed_mm_s"]))
+        program = build_program(job_name, meta, layers, report["layers"], program_settings(profile, cell))
+        program, fit = fit_to_controller(program, profile.controller, cell, fit_settings(profile))
         em = emit(program, target, cell, post_dir, job_name)
         em.meta["fit"] = fit
         emitted.append((target, program, em))

@@ -3,7 +3,8 @@
 A controller does not run every move at its programmed speed from its first millimetre to its last. It
 plans its own profile over the moves it has buffered, and :func:`time_moves` models that:
 
-- **Acceleration.** The path speed changes at most at the path acceleration (trapezoidal: the jerk is not
+- **Acceleration.** The path speed changes at most at the path acceleration, ``path_accel_fraction`` of the
+  machine's (trapezoidal: the jerk is not
   modelled; LinuxCNC 2.9's planner is trapezoidal itself, for the robots the ramps' jerk phases are the
   model's error, a few ms per speed change).
 - **Joins.** At the point between two moves the speed is at most the slower move's (``join = "min"``),
@@ -13,6 +14,8 @@ plans its own profile over the moves it has buffered, and :func:`time_moves` mod
   corner, LinuxCNC's ``G64 P``; ``"radius"``: the arc starts ``blend_mm`` before the corner, ABB's zone,
   KUKA's ``C_DIS``, UR's ``r``), at most ``zone_fraction`` of either move, runs at most at
   sqrt(a_normal · R).
+- **Blend arcs** (``blend_arcs``, LinuxCNC): the arc is a move of its own between the shortened moves, at
+  up to the faster move's speed.
 - **Overlapping zones.** ``overlap = "shrink"``: the zones shrink (ABB: to half the distance to the
   neighbouring point, the ``zone_fraction``); ``"skip"``: when the zones at both ends of a move overlap,
   the controller skips the move's point with a warning (UR), and the path cuts the corner.
@@ -54,12 +57,14 @@ class Controller:
     lookahead_moves: int = 0             # moves buffered ahead (0: unlimited)
     lookahead_mm: float = 0.0            # path length buffered ahead (0: unlimited)
     accel_mm_s2: float = 0.0             # path acceleration (0: the cell's, along each move)
+    path_accel_fraction: float = 1.0     # of that, along a blended path (LinuxCNC keeps half for blends: 0.5)
     normal_accel_fraction: float = 1.0   # of the path acceleration, across the path in a blend
     join: str = "min"                    # "min": at a join at most the slower move's speed; "ideal": no limit
     corner_stop_deg: float = 180.0       # a join turning by more than this stops
     blend: str = "deviation"             # "deviation" (G64 P) or "radius" (zones)
-    blend_mm: float = 0.0                # the blend where the program gives none (G64 P's value, the default zone)
+    blend_mm: float = 0.0                # the blend where the program gives none (0: as large as the moves allow)
     zone_fraction: float = 0.5           # a zone is at most this fraction of either move beside it
+    blend_arcs: bool = False             # blends are arcs of their own at the faster move's speed (LinuxCNC)
     overlap: str = "shrink"              # "shrink" or "skip" (the move between overlapping zones is skipped)
     min_move_cycles: float = 0.0         # a move lasts at least this many cycles
     stop_below_cycles: float = 0.0       # a move programmed shorter than this many cycles cannot be blended
@@ -96,7 +101,10 @@ def controller_from_table(table: dict[str, Any], where: str) -> Controller:
                 raise TypeError(f"{where}: [controller] {key} must be a string, not {value!r}")
             if key in _CHOICES and value not in _CHOICES[key]:
                 raise ValueError(f"{where}: [controller] {key} = {value!r}: one of {', '.join(_CHOICES[key])}")
-        elif isinstance(default, int) and not isinstance(default, bool):
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise TypeError(f"{where}: [controller] {key} must be true or false, not {value!r}")
+        elif isinstance(default, int):
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"{where}: [controller] {key} must be a whole number >= 0, not {value!r}")
         else:
@@ -109,6 +117,8 @@ def controller_from_table(table: dict[str, Any], where: str) -> Controller:
         raise ValueError(f"{where}: [controller] corner_stop_deg = {c.corner_stop_deg}: at most 180")
     if not 0 < c.zone_fraction <= 0.5 and c.zone_fraction != 0:
         raise ValueError(f"{where}: [controller] zone_fraction = {c.zone_fraction}: in (0, 0.5]")
+    if not 0 < c.path_accel_fraction <= 1:
+        raise ValueError(f"{where}: [controller] path_accel_fraction = {c.path_accel_fraction}: in (0, 1]")
     if not 0 < c.normal_accel_fraction <= 1:
         raise ValueError(f"{where}: [controller] normal_accel_fraction = {c.normal_accel_fraction}: in (0, 1]")
     if (c.min_move_cycles or c.stop_below_cycles or c.io_quantum_s) and not c.cycle_s > 0:
@@ -143,6 +153,10 @@ class MoveTiming:
     def total_s(self) -> float:
         return float(self.t_start_s[-1] + self.time_s[-1]) if len(self.time_s) else 0.0
 
+    def per_row_time(self, n: int) -> np.ndarray:
+        """Time (s) per row of the program's ``n`` rows (an arc's time goes to the move after it)."""
+        return np.bincount(self.rows, weights=self.time_s, minlength=n)
+
     def stops(self) -> dict[str, int]:
         return {name: int(np.count_nonzero(self.reason == k)) for k, name in enumerate(STOP_REASONS)}
 
@@ -175,10 +189,70 @@ def _skip_points(c: Controller, xyz: np.ndarray, blend: np.ndarray, moving: np.n
         return skipped
     length = np.linalg.norm(np.diff(xyz, axis=0, prepend=xyz[:1]), axis=1)
     for i in range(1, len(xyz) - 1):
-        if (moving[i] and moving[i + 1] and blend[i - 1] > 0 and blend[i] > 0 and not skipped[i - 1]
+        if (moving[i] and moving[i + 1] and 0 < blend[i - 1] < np.inf and 0 < blend[i] < np.inf and not skipped[i - 1]
                 and blend[i - 1] + blend[i] > length[i] + 1e-9):
             skipped[i] = True
     return skipped
+
+
+def _insert_arcs(c: Controller, xyz, speed, blend, dwell_s, is_dwell, accel, hold, rows, moving, length, u):
+    """Blend arcs as moves of their own (``blend_arcs``): at every blended corner between two moves the arc
+    (tangent to both, sized by the blend, at most ``zone_fraction`` of either move) replaces the ends of
+    both and runs at up to the faster move's speed (LinuxCNC's tp.c gives the arc the larger requested
+    velocity), within sqrt(a_normal R). The arc is its chord here (a move of its own) and belongs to the
+    next move: an output queued with that move switches where the arc starts, as LinuxCNC does."""
+    n = len(xyz)
+    i = np.flatnonzero(moving[:-1] & moving[1:])
+    if len(i) == 0:
+        return xyz, speed, blend, dwell_s, is_dwell, accel, hold, rows, np.zeros(n, bool)
+    j = i + 1
+    turn = _interior(u[i], u[j])
+    sel = (turn > 1e-3) & (turn < math.pi - 1e-6) & (blend[i] > 0)
+    i, j, turn = i[sel], j[sel], turn[sel]
+    if len(i) == 0:
+        return xyz, speed, blend, dwell_s, is_dwell, accel, hold, rows, np.zeros(n, bool)
+    half = (math.pi - turn) / 2.0
+    tan_h = np.tan(half)
+    if c.blend == "deviation":
+        sh = np.sin(half)
+        tangent = np.minimum(blend[i] * sh / np.maximum(1.0 - sh, 1e-300), 1e12) / np.maximum(tan_h, 1e-300)
+    else:
+        tangent = blend[i].copy()
+    frac = c.zone_fraction if c.zone_fraction > 0 else 0.5
+    tangent = np.minimum(tangent, frac * np.minimum(length[i], length[j]))
+    radius = tangent * tan_h
+    a_n = c.normal_accel_fraction * np.minimum(accel[i], accel[j])
+    v_arc = np.minimum(np.maximum(speed[i], speed[j]), np.sqrt(a_n * np.maximum(radius, 0.0)))
+    start = xyz[i] - u[i] * tangent[:, None]     # where the arc leaves move i
+    end = xyz[i] + u[j] * tangent[:, None]       # where it joins move j
+    # new order: every original row, with an arc row inserted after each arc's move i; move i ends at the
+    # arc's start
+    pos = np.arange(n) + np.searchsorted(i, np.arange(n), side="left")   # where original row k goes
+    m = n + len(i)
+    arc_pos = pos[i] + 1
+    out_xyz = np.empty((m, 3))
+    out_xyz[pos] = xyz
+    out_xyz[pos[i]] = start
+    out_xyz[arc_pos] = end
+
+    def spread(a, arc_value):
+        out = np.empty(m, dtype=np.asarray(a).dtype)
+        out[pos] = a
+        out[arc_pos] = arc_value
+        return out
+
+    out_speed = spread(speed, v_arc)
+    out_blend = spread(blend, np.inf)
+    out_blend[pos[i]] = np.inf                   # move i now ends tangent to its arc
+    out_dwell = spread(dwell_s, 0.0)
+    out_is_dwell = spread(is_dwell, False)
+    out_accel = spread(accel, np.minimum(accel[i], accel[j]))
+    out_rows = spread(rows, rows[j])
+    out_hold = None
+    if hold is not None:
+        out_hold = spread(hold, False)
+    return out_xyz, out_speed, out_blend, out_dwell, out_is_dwell, out_accel, out_hold, out_rows, spread(
+        np.zeros(n, bool), True)
 
 
 def time_moves(c: Controller, xyz_mm: np.ndarray, speed_mm_s: np.ndarray, blend_mm: np.ndarray,
@@ -188,11 +262,12 @@ def time_moves(c: Controller, xyz_mm: np.ndarray, speed_mm_s: np.ndarray, blend_
 
     ``xyz_mm`` (n, 3): row i moves from row i - 1's point to row i's at ``speed_mm_s[i]`` (> 0; rapid
     rows at the machine's speed already), or dwells ``dwell_s[i]`` where ``is_dwell``; ``blend_mm[i]``: the
-    blend at the end of row i (0: an exact stop; NaN: the controller's default); ``accel_mm_s2[i]``: the
+    blend at the end of row i (0: an exact stop; NaN: the controller's default, ``blend_mm``); ``accel_mm_s2[i]``: the
     machine's acceleration along row i (used where the profile gives none); ``hold[i]``: the program stops
     the machine at the end of row i (an output that is not in step with motion). Row 0 takes no time."""
     xyz = np.asarray(xyz_mm, np.float64)
-    blend = np.where(np.isnan(blend_mm), c.blend_mm, blend_mm).astype(np.float64)
+    # a blend the program leaves to the controller: its default, or as large as the moves allow
+    blend = np.where(np.isnan(blend_mm), c.blend_mm if c.blend_mm > 0 else np.inf, blend_mm).astype(np.float64)
     is_dwell = np.asarray(is_dwell, bool)
     moving = ~is_dwell
     moving[0] = False
@@ -217,8 +292,28 @@ def time_moves(c: Controller, xyz_mm: np.ndarray, speed_mm_s: np.ndarray, blend_
     length = np.linalg.norm(d, axis=1)
     moving &= length > 0
     u = np.divide(d, length[:, None], out=np.zeros_like(d), where=length[:, None] > 0)
-    accel = np.full(n, c.accel_mm_s2) if c.accel_mm_s2 > 0 else np.asarray(accel_mm_s2, np.float64).copy()
-    accel = np.maximum(accel, 1e-9)
+    is_arc = np.zeros(n, bool)
+    if c.blend_arcs:
+        xyz, speed, blend, dwell_s, is_dwell, accel_mm_s2, hold, rows, is_arc = _insert_arcs(
+            c, xyz, speed, blend, dwell_s, is_dwell, accel_mm_s2, hold, rows, moving, length, u)
+        n = len(rows)
+        moving = ~is_dwell
+        moving[0] = False
+        d = np.diff(xyz, axis=0, prepend=xyz[:1])
+        length = np.linalg.norm(d, axis=1)
+        moving &= length > 0
+        u = np.divide(d, length[:, None], out=np.zeros_like(d), where=length[:, None] > 0)
+    full = np.full(n, c.accel_mm_s2) if c.accel_mm_s2 > 0 else np.asarray(accel_mm_s2, np.float64).copy()
+    full = np.maximum(full, 1e-9)
+    # path_accel_fraction holds where the controller blends by superposition (LinuxCNC's parabolic blend:
+    # a move blending into one it makes no tangent arc with, or into nothing) and on blend arcs; a move that
+    # ends in an exact stop, or runs tangentially into the next move or arc, keeps all of it
+    nxt_moving = np.concatenate([moving[1:], [False]])
+    u_next = np.concatenate([u[1:], np.zeros((1, 3))])
+    tangent_join = nxt_moving & (np.einsum("ij,ij->i", u, u_next) > math.cos(1e-3))
+    into_arc = np.concatenate([is_arc[1:], [False]])
+    parabolic = (blend > 0) & ~tangent_join & ~into_arc if c.blend_arcs else blend > 0
+    accel = full * np.where(parabolic | is_arc, c.path_accel_fraction, 1.0)
     vmax = np.where(moving, speed, 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         prog_time = np.where(moving, length / np.maximum(vmax, 1e-300), 0.0)
@@ -241,7 +336,7 @@ def time_moves(c: Controller, xyz_mm: np.ndarray, speed_mm_s: np.ndarray, blend_
         j = i + 1
         cap_ij = np.minimum(vmax[i], vmax[j]) if c.join == "min" else np.maximum(vmax[i], vmax[j])
         turn = _interior(u[i], u[j])
-        a_n = c.normal_accel_fraction * np.minimum(accel[i], accel[j])
+        a_n = c.normal_accel_fraction * np.minimum(full[i], full[j])
         radius = _arc_radius(c, turn, blend[i], length[i], length[j])
         with np.errstate(invalid="ignore", over="ignore"):
             v_arc = np.where(turn < 1e-9, np.inf, np.sqrt(a_n * np.maximum(radius, 0.0)))

@@ -45,7 +45,7 @@ from scipy.sparse import csr_matrix
 from .spray import Stroke, stroke_kernel
 from .timing import DepositOperator
 
-__all__ = ["LayerOperator", "LsqRecord", "LsqSettings", "solve_lsq"]
+__all__ = ["LayerOperator", "LsqRecord", "LsqSettings", "solve_lsq", "valve_rule"]
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,8 @@ class LsqRecord:
     iterations: list[int] = field(default_factory=list)
     switched_off: int = 0
     coarse_factors: tuple[int, ...] = ()
+    valve_bridged: int = 0     # gaps the valve could not close in time, sprayed through (points)
+    valve_removed: int = 0     # spray-on pieces shorter than the valve opens for, switched off (points)
 
 
 def _interpolation(n_fine: int, n_coarse: int, m: int) -> csr_matrix:
@@ -267,15 +269,53 @@ def _minimise(problem: _Joint, x: np.ndarray, lower: np.ndarray, upper: np.ndarr
     return x
 
 
+def valve_rule(on: np.ndarray, t: np.ndarray, floor: np.ndarray, ds: np.ndarray, offsets: np.ndarray,
+               min_on_s: float, min_off_s: float, gap_speed_px_s: float) -> tuple[np.ndarray, int, int]:
+    """The on/off mask of one layer made something the valve can do: along every path, a gap whose
+    crossing at ``gap_speed_px_s`` takes less than ``min_off_s`` is sprayed through, then a spray-on piece
+    whose dwell (at least its floor) adds up to less than ``min_on_s`` is switched off. ``offsets``: where
+    each path starts (and the end). Returns the new mask and the points bridged and removed."""
+    on = on.copy()
+    bridged = removed = 0
+    dwell = np.maximum(t, floor)
+    for a, b in zip(offsets[:-1], offsets[1:]):
+        seg = on[a:b]
+        if seg.all() or not seg.any():
+            if seg.any() and min_on_s > 0 and dwell[a:b].sum() < min_on_s:
+                removed += int(seg.sum())
+                on[a:b] = False
+            elif not seg.any():
+                continue
+            continue
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], seg.astype(np.int8), [0]])))
+        starts, ends = edges[::2] + a, edges[1::2] + a     # on runs [start, end)
+        if min_off_s > 0:
+            for e, s0 in zip(ends[:-1], starts[1:]):        # the gap [e, s0) between two runs
+                if ds[e:s0].sum() / gap_speed_px_s < min_off_s:
+                    on[e:s0] = True
+                    bridged += int(s0 - e)
+        if min_on_s > 0:
+            seg = on[a:b]
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], seg.astype(np.int8), [0]])))
+            for s0, e in zip(edges[::2] + a, edges[1::2] + a):
+                if dwell[s0:e].sum() < min_on_s:
+                    on[s0:e] = False
+                    removed += int(e - s0)
+    return on, bridged, removed
+
+
 def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.ndarray], strokes: Sequence[Stroke],
               px_per_mm: float, vmax_px_s: float, settings: LsqSettings = LsqSettings(),
-              progress: Callable[[float], None] | None = None
+              progress: Callable[[float], None] | None = None,
+              path_offsets: Sequence[np.ndarray] | None = None, valve_s: tuple[float, float] = (0.0, 0.0),
               ) -> tuple[list[np.ndarray], list[np.ndarray], LsqRecord]:
     """Dwell (s) per point of every layer (0 where switched off), the on/off masks, and the record.
 
     ``target``: (h, w) intensity still to lay, canvas frame; per layer ``uvs[k]``: (n, 2) points in pixels,
     ``ds[k]``: arc length (px) per point, ``strokes[k]``: its stroke; ``vmax_px_s``: speed limit in px/s.
-    Every point that is on has ``t >= ds / vmax``.
+    Every point that is on has ``t >= ds / vmax``. With ``path_offsets`` (per layer, where each path
+    starts) and ``valve_s`` = (min_on_s, min_off_s), the switched mask follows :func:`valve_rule` (gaps
+    crossed at ``vmax``) before the floored solve.
     """
     s = settings
     record = LsqRecord()
@@ -300,6 +340,16 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
                   free_iterations, s, record, tick)
     t = x * problem.scale
     on = (t >= s.switch_off * floor) & (t > 0.0)  # a point with no length and no dwell is off too
+    if path_offsets is not None and (valve_s[0] > 0 or valve_s[1] > 0):
+        sizes = [len(uv) for uv in uvs]
+        cuts = np.concatenate([[0], np.cumsum(sizes)])
+        ds_all = np.concatenate([np.asarray(d, dtype=np.float64) for d in ds])
+        for k, offsets in enumerate(path_offsets):
+            a, b = cuts[k], cuts[k + 1]
+            on[a:b], nb, nr = valve_rule(on[a:b], t[a:b], floor[a:b], ds_all[a:b], np.asarray(offsets),
+                                         valve_s[0], valve_s[1], vmax_px_s)
+            record.valve_bridged += nb
+            record.valve_removed += nr
     # floored solve on the canvas grid itself: over-paint is decided within a gray level, closer than the
     # coarse grids' interpolation (about 0.5 % of the deposit) can tell
     if any(m > 1 for m in factors):

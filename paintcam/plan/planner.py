@@ -233,8 +233,10 @@ def _plan_paper_layer(target: Target, canvas: np.ndarray, stroke: Stroke, s: Pla
     return layer, canvas
 
 
-def _plan_lsq(target: Target, strokes: list[Stroke], s: PlanSettings, progress: Progress | None) -> list[Layer]:
-    """All layers at once: lines over the picture's ink for every stroke, dwells by :func:`solve_lsq`."""
+def _plan_lsq(target: Target, strokes: list[Stroke], s: PlanSettings, progress: Progress | None,
+              valve_s: tuple[float, float] = (0.0, 0.0)) -> list[Layer]:
+    """All layers at once: lines over the picture's ink for every stroke, dwells by :func:`solve_lsq`;
+    ``valve_s``: the gun's shortest spray-on and spray-off (s), which the switched paths respect."""
     ppm = target.px_per_mm
     mask = region_mask(target.intensity, s.tolerance, None)
     paths = []
@@ -251,7 +253,8 @@ def _plan_lsq(target: Target, strokes: list[Stroke], s: PlanSettings, progress: 
     settings = LsqSettings(over_weight=s.over_weight, time_weight=s.time_weight,
                            max_iterations=3 * s.lsq_iterations, iterations_per_layer=s.lsq_iterations)
     dwells, ons, record = solve_lsq(target.intensity, [tp.xy for tp in paths], [tp.step_lengths() for tp in paths],
-                                    strokes, ppm, s.vmax_mm_s * ppm, settings, progress=solver_progress)
+                                    strokes, ppm, s.vmax_mm_s * ppm, settings, progress=solver_progress,
+                                    path_offsets=[tp.offsets for tp in paths], valve_s=valve_s)
     layers = []
     for stroke, tp, dwell, on, spacing in zip(strokes, paths, dwells, ons, spacings):
         kept, order = tp.keep(on)
@@ -273,7 +276,7 @@ def plan(target: Target, profile: SprayProfile, settings: PlanSettings = PlanSet
         strokes = strokes[-1:]
     h, w = target.intensity.shape
     if settings.solver == "lsq":
-        layers = _plan_lsq(target, strokes, settings, progress)
+        layers = _plan_lsq(target, strokes, settings, progress, (profile.min_on_s, profile.min_off_s))
     else:
         canvas = np.zeros(target.intensity.shape, dtype=np.float32)
         layers = []

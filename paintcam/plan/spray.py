@@ -74,6 +74,9 @@ class SprayProfile:
     law: str
     peak_rate_per_s: float
     reference_standoff_mm: float
+    # [valve]: the shortest spray-on and spray-off the gun's valve makes (s; 0: any)
+    min_on_s: float = 0.0
+    min_off_s: float = 0.0
 
     def sigma_mm(self, standoff_mm: float) -> float:
         return self.sigma_at_0_mm + self.slope * standoff_mm
@@ -125,6 +128,7 @@ _FIELDS: dict[str, type] = {
     "rate.reference_standoff_mm": float,
 }
 _OPTIONAL = {"description", "source"}
+_OPTIONAL_FLOATS = {"valve.min_on_s": 0.0, "valve.min_off_s": 0.0}
 
 
 def _flatten(table: dict, prefix: str = "") -> dict:
@@ -154,9 +158,10 @@ def load_profile(name_or_path: str | Path) -> SprayProfile:
     except tomllib.TOMLDecodeError as exc:
         raise ProfileError(f"spray profile {path}: not valid TOML ({exc})") from None
     flat = _flatten(raw)
-    unknown = sorted(set(flat) - set(_FIELDS) - _OPTIONAL)
+    unknown = sorted(set(flat) - set(_FIELDS) - _OPTIONAL - set(_OPTIONAL_FLOATS))
     if unknown:
-        raise ProfileError(f"spray profile {path}: unknown key(s) {', '.join(unknown)}; valid: {', '.join(_FIELDS)}")
+        raise ProfileError(f"spray profile {path}: unknown key(s) {', '.join(unknown)}; valid: "
+                           f"{', '.join([*_FIELDS, *_OPTIONAL_FLOATS])}")
     values: dict[str, Any] = {}
     for key, kind in _FIELDS.items():
         if key not in flat:
@@ -169,6 +174,12 @@ def load_profile(name_or_path: str | Path) -> SprayProfile:
         if isinstance(value, float) and not math.isfinite(value):
             raise ProfileError(f"spray profile {path}: '{key}' must be finite, not {value!r}")
         values[key.split(".")[-1]] = value
+    for key in _OPTIONAL_FLOATS:
+        if key in flat:
+            value = flat[key]
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+                raise ProfileError(f"spray profile {path}: '{key}' must be a finite number of seconds >= 0, not {value!r}")
+            values[key.split(".")[-1]] = float(value)
     profile = SprayProfile(**values)
     _check(profile, path)
     return profile

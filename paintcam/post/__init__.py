@@ -31,10 +31,12 @@ from .postprocessor import (
     Profile,
     advisories,
     emit,
+    fit_settings,
     identifier,
     known_targets,
     load_profile,
     preflight,
+    program_settings,
     render,
     write_programs,
 )
@@ -55,5 +57,5 @@ from .program import (
 __all__ = [
     "FIELDS", "Comment", "Dwell", "Emitted", "Finding", "FitSettings", "Instruction", "LayerInfo", "MoveJ", "MoveL",
     "PostError", "Profile", "Program", "ProgramSettings", "SprayOff", "SprayOn", "advisories", "build_program",
-    "emit", "fit_to_controller", "identifier", "known_targets", "load_profile", "orient", "preflight", "render", "write_programs",
+    "emit", "fit_settings", "fit_to_controller", "identifier", "known_targets", "load_profile", "orient", "preflight", "program_settings", "render", "write_programs",
 ]

@@ -6,11 +6,11 @@ where speeds change, where moves are shorter than its cycle, and where its look-
 in. :func:`fit_to_controller` changes the program so that the controller's time law reproduces the plan's
 time along the path:
 
-1. **Merge.** Consecutive straight moves of one kind, with no command between them, merge while one of them
-   is too short for the controller (its time under ``min_time_s``, or shorter than its share of the
-   look-ahead needs to stop from its speed: v² / (2 a N)) and every point they pass stays within
-   ``chord_mm`` of the merged move. The merged move takes the same time over the same path: the paint
-   moves along it by at most its length.
+1. **Merge.** Within a run of straight moves of one kind with no command between them, a move too short for
+   the controller (its time under ``time_margin`` x the controller's shortest move, or shorter than its
+   share of the look-ahead needs to stop from its speed: v² / (2 a N)) merges into the neighbour whose
+   speed is closer, while every point they pass stays within ``chord_mm`` of the merged move. The merged
+   move takes the same time over the same path: the paint moves along it by at most its length.
 2. **Speeds.** The controller model times the program; every straight move's speed is scaled by its
    modelled time over its planned time, and again, ``iterations`` times (the motion loop does the same
    through Ruckig). Speeds stay within [``min_speed_mm_s``, ``max_speed_mm_s``] and the machine's limit
@@ -22,6 +22,7 @@ model's time is in the figures.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -35,7 +36,7 @@ __all__ = ["FitSettings", "fit_to_controller"]
 @dataclass(frozen=True)
 class FitSettings:
     chord_mm: float = 0.2            # merged moves pass within this of every point they replace
-    time_margin: float = 1.25        # a move shorter than this x the controller's shortest move merges
+    time_margin: float = 1.05        # a move shorter than this x the controller's shortest move merges
     lookahead_margin: float = 1.2    # ... or shorter than this x its share of the stopping distance
     iterations: int = 8
     min_speed_mm_s: float = 0.01
@@ -83,46 +84,88 @@ def _within_chord(points: list[np.ndarray], a: np.ndarray, b: np.ndarray, chord_
     return True
 
 
+def _merge_run(run: list[MoveL], start: np.ndarray, too_short, chord_mm: float) -> list[MoveL]:
+    """Merge the short moves of one run (consecutive straight moves from ``start``), each into the neighbour
+    whose speed is closer (the paint it moves along the path is the smaller), while the chord allows."""
+    pts = [start] + [np.asarray(m.xyz_mm, float) for m in run]
+    # each merged move: [first point index, last point index, time]
+    moves = [[k, k + 1, m.time_s] for k, m in enumerate(run)]
+
+    def length(m) -> float:
+        return float(np.linalg.norm(pts[m[1]] - pts[m[0]]))
+
+    def speed(m) -> float:
+        return length(m) / m[2] if m[2] > 0 else math.inf
+
+    def can(a, b) -> bool:
+        return a[2] > 0 and b[2] > 0 and _within_chord(pts[a[0] + 1:b[1]], pts[a[0]], pts[b[1]], chord_mm)
+
+    i = 0
+    while i < len(moves):
+        m = moves[i]
+        if m[2] <= 0 or not too_short(length(m), m[2]):
+            i += 1
+            continue
+        options = [j for j in (i - 1, i + 1) if 0 <= j < len(moves)
+                   and can(moves[min(i, j)], moves[max(i, j)])]
+        if not options:
+            i += 1
+            continue
+        j = min(options, key=lambda j: abs(speed(moves[j]) - speed(m)))
+        a, b = min(i, j), max(i, j)
+        moves[a:b + 1] = [[moves[a][0], moves[b][1], moves[a][2] + moves[b][2]]]
+        i = a   # look at the merged move again
+    out = []
+    for first, last, t in moves:
+        end = run[last - 1]
+        out.append(MoveL(end.xyz_mm, float(np.linalg.norm(pts[last] - pts[first])) / t if t > 0 else end.speed_mm_s,
+                         t, end.blend_mm, end.kind))
+    return out
+
+
 def _merge(program: Program, c: Controller, cell, s: FitSettings) -> tuple[list, int]:
     """Step 1 of the module docstring: the instructions with short moves merged, and how many merged."""
     t_min = max(c.min_move_s, c.stop_below_s) * s.time_margin
     a_path = float(min(cell.limits.accel_mm_s2)) if c.accel_mm_s2 <= 0 else c.accel_mm_s2
     n_ahead = c.lookahead_moves if c.lookahead_moves > 0 else 0
 
-    def too_short(m: MoveL, length: float) -> bool:
-        if m.time_s < t_min:
+    def too_short(length: float, time_s: float) -> bool:
+        if time_s < t_min:
             return True
-        return n_ahead > 0 and length * n_ahead < s.lookahead_margin * m.speed_mm_s ** 2 / (2.0 * a_path)
+        v = length / time_s
+        return n_ahead > 0 and length * n_ahead < s.lookahead_margin * v * v / (2.0 * a_path)
 
     out: list = []
     merged = 0
-    position: np.ndarray | None = None   # where the last instruction's move ends
-    run_start: np.ndarray | None = None  # where the last move (in out) starts
-    run_points: list[np.ndarray] = []    # the points the last move replaced
+    run: list[MoveL] = []
+    run_start: np.ndarray | None = None
+    position: np.ndarray | None = None
+
+    def flush() -> None:
+        nonlocal merged, run, run_start
+        if run:
+            new = _merge_run(run, run_start, too_short, s.chord_mm) if run_start is not None else run
+            merged += len(run) - len(new)
+            out.extend(new)
+        run, run_start = [], None
+
     for ins in program.instructions:
-        if ins.op not in ("MoveL", "MoveJ"):
+        if ins.op == "Comment":
+            if run:
+                flush()
             out.append(ins)
-            if ins.op != "Comment":
-                run_start = None        # a command between moves: no merge across it
             continue
-        p = np.asarray(ins.xyz_mm, float)
-        last = out[-1] if out else None
-        if (ins.op == "MoveL" and isinstance(last, MoveL) and run_start is not None and position is not None
-                and last.kind == ins.kind and ins.time_s > 0 and last.time_s > 0):
-            la = float(np.linalg.norm(position - run_start))
-            lb = float(np.linalg.norm(p - position))
-            if (too_short(last, la) or too_short(ins, lb)) and _within_chord(run_points + [position], run_start, p,
-                                                                          s.chord_mm):
-                total = last.time_s + ins.time_s
-                length = float(np.linalg.norm(p - run_start))
-                out[-1] = MoveL(tuple(float(v) for v in p), length / total, total, ins.blend_mm, ins.kind)
-                run_points.append(position)
-                position = p
-                merged += 1
-                continue
-        out.append(ins)
-        run_start, run_points = position, []
-        position = p
+        if ins.op == "MoveL" and run and ins.kind == run[-1].kind:
+            run.append(ins)
+        elif ins.op == "MoveL":
+            flush()
+            run, run_start = [ins], position
+        else:
+            flush()
+            out.append(ins)
+        if ins.op in ("MoveL", "MoveJ"):
+            position = np.asarray(ins.xyz_mm, float)
+    flush()
     return out, merged
 
 
@@ -155,8 +198,7 @@ def fit_to_controller(program: Program, controller: Controller, cell, settings: 
     best: tuple[float, np.ndarray, object] | None = None
     for it in range(settings.iterations + 1):
         tm = time_moves(controller, xyz, v, blend, dwell, is_dwell, accel)
-        modelled = np.zeros(len(xyz))
-        modelled[tm.rows] = tm.time_s
+        modelled = tm.per_row_time(len(xyz))
         rel = np.where(straight, modelled / np.where(planned > 0, planned, 1.0) - 1.0, 0.0)
         rms = float(np.sqrt(np.mean(rel[straight] ** 2))) if straight.any() else 0.0
         history.append(rms)
@@ -169,8 +211,6 @@ def fit_to_controller(program: Program, controller: Controller, cell, settings: 
     assert best is not None
     err_before = (float(np.abs(history[0])), history[0])
     _, v, tm = best
-    modelled = np.zeros(len(xyz))
-    modelled[tm.rows] = tm.time_s
     out = list(instructions)
     for r, k in enumerate(index):
         if k >= 0 and out[k].op == "MoveL" and straight[r]:

@@ -32,7 +32,8 @@ import numpy as np
 from ..base import InputError, data_dir
 from ..motion import Controller, controller_from_table
 from . import orient
-from .program import Program
+from .fit import FitSettings
+from .program import Program, ProgramSettings
 
 __all__ = ["FIELDS", "Emitted", "Line", "Profile", "advisories", "emit", "identifier", "known_targets", "load_profile",
            "preflight", "render", "write_programs"]
@@ -61,6 +62,8 @@ FIELDS: dict[str, tuple[type, Any, str]] = {
     "limits.max_moves": (int, 0, "most moves (points) per file (0: no limit)"),
     "limits.blend_mm": (float, 1.0, "largest blend (zone, approximation) radius, mm"),
     "limits.blend_fraction": (float, 0.4, "blend at most this fraction of the shorter neighbouring segment"),
+    "limits.switch_blend_mm": (float, -1.0, "blend at a corner where the spray switches, mm (-1: limits.blend_mm; "
+                               "0: an exact stop there, so the controller's blend arc takes no paint along)"),
     "limits.merge_speed_tolerance": (float, 0.01, "straight moves in a row whose speeds differ by at most this "
                                       "fraction become one move (0: never)"),
     "limits.chord_mm": (float, 0.2, "moves merged for the controller pass within this of the points they replace, mm"),
@@ -633,6 +636,22 @@ def advisories(program: Program, profile: Profile) -> list[str]:
     return [f"{profile.name}: {len(short):,} of {len(timed):,} moves ({100 * len(short) / len(timed):.1f} %) paint in "
             f"less than the controller's {1000 * cycle:g} ms (limits.min_move_time_s), up to {worst.speed_mm_s:.0f} mm/s; "
             "if it slows down there it over-paints: a lower --vmax-mm-s gives longer moves"]
+
+
+def program_settings(profile: Profile, cell, switch_blend: bool = True) -> ProgramSettings:
+    """How ``profile``'s target wants its moves built (blends, merges) on ``cell``; ``switch_blend``
+    False: the blends at spray switches are like any other (before ``limits.switch_blend_mm``)."""
+    switch = profile["limits.switch_blend_mm"] if switch_blend else -1.0
+    return ProgramSettings(blend_mm=profile["limits.blend_mm"], blend_fraction=profile["limits.blend_fraction"],
+                           travel_speed_mm_s=min(cell.limits.speed_mm_s) / 4.0,
+                           merge_speed_tolerance=profile["limits.merge_speed_tolerance"],
+                           switch_blend_mm=profile["limits.blend_mm"] if switch < 0 else switch)
+
+
+def fit_settings(profile: Profile) -> FitSettings:
+    """How :func:`~paintcam.post.fit_to_controller` fits a program to ``profile``'s controller."""
+    return FitSettings(chord_mm=profile["limits.chord_mm"], min_speed_mm_s=profile["limits.min_speed_mm_s"],
+                       max_speed_mm_s=profile["limits.max_speed_mm_s"])
 
 
 def emit(program: Program, target: str, cell, post_dir: str | Path | None = None,

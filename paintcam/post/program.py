@@ -98,6 +98,7 @@ class ProgramSettings:
     min_move_mm: float = 1e-6   # a row closer than this to the previous one does not move
     travel_speed_mm_s: float = 250.0   # the first move, from wherever the machine stands (the post sets it)
     merge_speed_tolerance: float = 0.01  # straight moves in a row at speeds this close become one (0: never)
+    switch_blend_mm: float = 1.0  # the blend at a corner (over 1 degree) where the spray switches (0: exact stop)
 
 
 @dataclass(frozen=True)
@@ -135,6 +136,17 @@ def _blends(xyz: np.ndarray, keep_stop: np.ndarray, settings: ProgramSettings) -
     blend[keep_stop] = 0.0
     blend[-1] = 0.0
     return blend
+
+
+def _turning(xyz: np.ndarray, min_deg: float = 1.0) -> np.ndarray:
+    """Whether the path turns by more than ``min_deg`` at each point (its ends: False)."""
+    out = np.zeros(len(xyz), bool)
+    if len(xyz) >= 3:
+        d1, d2 = np.diff(xyz, axis=0)[:-1], np.diff(xyz, axis=0)[1:]
+        n = np.linalg.norm(d1, axis=1) * np.linalg.norm(d2, axis=1)
+        cos = np.einsum("ij,ij->i", d1, d2) / np.maximum(n, 1e-300)
+        out[1:-1] = cos < math.cos(math.radians(min_deg))
+    return out
 
 
 def _mergeable(a: MoveL, a_start: tuple[float, float, float] | None, b: MoveL, settings: ProgramSettings) -> bool:
@@ -183,6 +195,12 @@ def build_program(name: str, meta: dict, layers: dict[int, dict[str, np.ndarray]
         stop = np.zeros(len(xyz), bool)
         stop[last_move[np.flatnonzero(dwell)]] = True
         blend_kept = _blends(xyz[rows_kept], stop[rows_kept], settings)
+        # corners where the spray switches: the controller's blend arc would carry paint around the corner
+        changes = np.flatnonzero(cmd != np.concatenate([[spray], cmd[:-1]]))  # after the move to row i
+        switch = np.zeros(len(xyz), bool)
+        switch[last_move[changes]] = True   # a row that does not move switches where the last move ended
+        blend_kept = np.where(_turning(xyz[rows_kept]) & switch[rows_kept],
+                              np.minimum(blend_kept, settings.switch_blend_mm), blend_kept)
         blend = np.zeros(len(xyz))
         blend[rows_kept] = blend_kept
         n_moves = 0

@@ -18,8 +18,9 @@ This stage imports only :mod:`paintcam.plan` (the stroke model and the canvas) a
 
 from __future__ import annotations
 
-from .dryrun import Simulated, compare, machine_speed, row_times, simulate
+from .dryrun import Simulated, compare, deposit_samples, machine_speed, row_times, simulate
 from .readers import READERS, Readback, ReadbackBuilder, ReadError, read_program, reader
 
-__all__ = ["READERS", "ReadError", "Readback", "ReadbackBuilder", "Simulated", "compare", "machine_speed",
+__all__ = ["READERS", "ReadError", "Readback", "ReadbackBuilder", "Simulated", "compare", "deposit_samples",
+           "machine_speed",
            "read_program", "reader", "row_times", "simulate"]

@@ -19,7 +19,7 @@ from ..motion import Controller, position_at, time_moves
 from ..plan import Stroke, convolve, mm_to_px, quality, splat, stroke_kernel
 from .readers.readback import Readback
 
-__all__ = ["Simulated", "compare", "machine_speed", "row_times", "simulate"]
+__all__ = ["RATIO_BINS", "Simulated", "compare", "deposit_samples", "machine_speed", "row_times", "simulate"]
 
 
 def machine_speed(cell, direction: np.ndarray) -> np.ndarray:
@@ -163,6 +163,29 @@ def simulate(rb: Readback, strokes: list[Stroke], shape: tuple[int, int], px_per
     return Simulated(dep.canvas(), total, dep.total, dep.unmatched, tuple(dep.per_layer.tolist()))
 
 
+def deposit_samples(t_s: np.ndarray, xyz_mm: np.ndarray, spray: np.ndarray, strokes: list[Stroke],
+                    shape: tuple[int, int], px_per_mm: float, valve_on_delay_s: float = 0.0,
+                    valve_off_delay_s: float = 0.0) -> Simulated:
+    """The canvas a TCP sampled at times ``t_s`` (m,) paints: ``xyz_mm`` (m, 3) canvas frame, z the
+    standoff (which picks the layer's stroke); ``spray`` (m,) the valve command at each sample (e.g. a real
+    controller's output, sampled every servo cycle). Straight between samples, as a servo interpolates."""
+    t = np.asarray(t_s, np.float64)
+    cmd = np.asarray(spray, bool)
+    total = float(t[-1] - t[0]) if len(t) else 0.0
+    t = t - t[0] if len(t) else t
+    on_t, off_t = _switch_times(cmd, t, 0.0, valve_on_delay_s, valve_off_delay_s)
+    paint_on = _paint_on_function(on_t, off_t, total, valve_off_delay_s)
+    dep = _Deposit(strokes, shape, px_per_mm)
+    for k0 in range(0, max(len(t) - 1, 0), _CHUNK):
+        k1 = min(k0 + _CHUNK, len(t) - 1)
+        ta, tb = t[k0:k1], t[k0 + 1:k1 + 1]
+        on = paint_on(tb) - paint_on(ta) > 0
+        if on.any():
+            mid, a, b = _pieces(xyz_mm[k0:k1][on], xyz_mm[k0 + 1:k1 + 1][on], ta[on], tb[on], px_per_mm)
+            dep.add(mid, paint_on(b) - paint_on(a))
+    return Simulated(dep.canvas(), total, dep.total, dep.unmatched, tuple(dep.per_layer.tolist()))
+
+
 # the achieved / programmed speed bins of the report's histogram
 RATIO_BINS = (0.0, 0.5, 0.8, 0.9, 0.95, 0.99, 1.01, np.inf)
 _CHUNK = 400_000   # controller cycles sampled at once
@@ -195,10 +218,11 @@ def _simulate_controller(rb: Readback, strokes: list[Stroke], shape: tuple[int, 
         if on.any():
             mid, a, b = _pieces(pts[:-1][on], pts[1:][on], ta[on], tb[on], px_per_mm)
             dep.add(mid, paint_on(b) - paint_on(a))
-    # achieved against programmed speed, per straight move
-    kept_speed = rb.speed_mm_s[tm.rows]
-    straight = (tm.length_mm > 0) & np.isfinite(kept_speed) & (tm.time_s > 0)
-    ratio = tm.length_mm[straight] / tm.time_s[straight] / kept_speed[straight]
+    # achieved against programmed speed, per straight move of the program
+    row_time = tm.per_row_time(len(rb.xyz_mm))
+    straight = (length > 0) & np.isfinite(rb.speed_mm_s) & ~rb.is_dwell & (row_time > 0)
+    straight[0] = False
+    ratio = length[straight] / row_time[straight] / rb.speed_mm_s[straight]
     hist = np.histogram(ratio, bins=RATIO_BINS)[0] if len(ratio) else np.zeros(len(RATIO_BINS) - 1, int)
     figures = {
         "model": c.name,

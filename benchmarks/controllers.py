@@ -1,0 +1,117 @@
+"""Programs on their controller models: today's (the plan's mean speed per move) against the ones made for
+the controller (paintcam.post.fit_to_controller), per target, in the same run.
+
+For every job folder given (planned and moved already, e.g. by `paintcam demo` or `paintcam run`), and
+every target, the program is built twice, rendered, read back by the target's reader and run through
+the ideal controller (every move at its programmed speed: the dry run before issue 16) and through the
+target's controller model (its profile's [controller]). The table gives per program: moves, the shortest
+move's programmed time, distinct speeds, spray switches, the modelled execution time against the executed
+motion's, RMSE against the executed motion's canvas (ideal and modelled model), over-painted pixels on the
+modelled canvas (intensity above the target by more than 1/255, as paintcam.plan.quality counts them) and
+predicted stops.
+
+    python benchmarks/controllers.py JOB [JOB ...] [--targets gcode,abb_rapid,kuka_krl,ur_script]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from paintcam.job.motionfile import read_motion_file
+from paintcam.job.planfile import read_plan
+from paintcam.job.programs import _executed_canvas, _target_canvas, job_cell
+from paintcam.plan import quality
+from paintcam.post import build_program, fit_settings, fit_to_controller, load_profile, program_settings, render, write_programs
+from paintcam.verify import read_program, simulate
+
+
+def figures(job: Path, target: str, fitted: bool, cache: dict) -> dict:
+    report = cache.setdefault("report", json.loads((job / "report.json").read_text()))
+    cell = cache.setdefault("cell", job_cell(report, job))
+    plan = cache.setdefault("plan", read_plan(job / "plan.npz"))
+    if "executed" not in cache:
+        cache["executed"] = _executed_canvas(job, plan)
+        cache["target"] = _target_canvas(job)
+        cache["motion"] = read_motion_file(job / "motion.npz")
+    executed, executed_s = cache["executed"]
+    meta, layers = cache["motion"]
+    profile = load_profile(target)
+    t0 = time.perf_counter()
+    program = build_program(job.name, meta, layers, report["layers"], program_settings(profile, cell) if fitted
+                            else program_settings(profile, cell, switch_blend=False))
+    if fitted:
+        program, _ = fit_to_controller(program, profile.controller, cell, fit_settings(profile))
+    em = render(program, profile, cell, job.name)
+    fit_s = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        write_programs(Path(tmp), em)
+        rb = read_program([Path(tmp) / em.main])
+    strokes = [layer.stroke for layer in plan.layers if len(layer.paths)]
+    delays = (float(meta.get("valve_on_delay_s", 0.0)), float(meta.get("valve_off_delay_s", 0.0)))
+    ideal = simulate(rb, strokes, plan.shape, plan.px_per_mm, cell, *delays)
+    t1 = time.perf_counter()
+    sim = simulate(rb, strokes, plan.shape, plan.px_per_mm, cell, *delays, controller=profile.controller)
+    sim_s = time.perf_counter() - t1
+    d = np.diff(rb.xyz_mm, axis=0, prepend=rb.xyz_mm[:1])
+    length = np.linalg.norm(d, axis=1)
+    straight = (length > 0) & np.isfinite(rb.speed_mm_s) & ~rb.is_dwell
+    times = length[straight] / rb.speed_mm_s[straight]
+    rmse = lambda a, b: float(np.sqrt(np.mean((a.astype(np.float64) - b) ** 2)))  # noqa: E731
+    return {
+        "moves": rb.n_moves,
+        "shortest_ms": 1000 * float(times.min()) if len(times) else 0.0,
+        "speeds": int(len(np.unique(np.round(rb.speed_mm_s[straight], 3)))),
+        "switches": int(np.count_nonzero(np.diff(rb.spray.astype(np.int8)) != 0)),
+        "time_s": sim.time_s,
+        "time_vs_executed": sim.time_s / executed_s - 1.0,
+        "ideal_time_vs_executed": ideal.time_s / executed_s - 1.0,
+        "rmse_ideal": rmse(ideal.canvas, executed),
+        "rmse_modelled": rmse(sim.canvas, executed),
+        "rmse_target": quality(sim.canvas, cache["target"]).rmse,
+        "overpaint": quality(sim.canvas, cache["target"]).overpaint_fraction,
+        "stops": sim.controller["predicted_stops"],
+        "skipped": sim.controller["skipped_moves"],
+        "fit_s": fit_s,
+        "sim_s": sim_s,
+        "executed_s": executed_s,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("jobs", nargs="+", type=Path)
+    ap.add_argument("--targets", default="gcode,abb_rapid,kuka_krl,ur_script")
+    args = ap.parse_args()
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    print(f"# controllers: {platform.processor() or platform.machine()}, commit {commit}")
+    for job in args.jobs:
+        cache: dict = {}
+        rows = []
+        for target in args.targets.split(","):
+            for fitted in (False, True):
+                rows.append((target, "fitted" if fitted else "today's", figures(job, target, fitted, cache)))
+        rep = cache["report"]
+        print(f"\n## {job} (cell {rep.get('cell', {}).get('name', '?')}, executed motion "
+              f"{rows[0][2]['executed_s']:,.0f} s, plan RMSE {rep['quality']['rmse']:.4f})\n")
+        print("| target | program | moves | shortest move | distinct speeds | spray switches | time (vs motion) "
+              "| RMSE vs motion, ideal | RMSE vs motion, modelled | RMSE vs target | over-painted | predicted stops "
+              "| skipped | fit, simulate |")
+        print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+        for target, kind, f in rows:
+            print(f"| {target} | {kind} | {f['moves']:,} | {f['shortest_ms']:.2f} ms | {f['speeds']:,} | "
+                  f"{f['switches']:,} | {f['time_s']:,.0f} s ({100 * f['time_vs_executed']:+.2f} %) | "
+                  f"{f['rmse_ideal']:.4f} | {f['rmse_modelled']:.4f} | {f['rmse_target']:.4f} | "
+                  f"{100 * f['overpaint']:.2f} % | {f['stops']:,} | {f['skipped']:,} | {f['fit_s']:.1f} s, "
+                  f"{f['sim_s']:.1f} s |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
