@@ -57,6 +57,7 @@ COLUMNS = (
     ("b", "motion.digital-out-03"),
     ("f", "motion.analog-out-00"),
     ("f", "motion.analog-out-01"),
+    ("b", "spindle.0.on"),
 )
 
 
@@ -73,7 +74,7 @@ class Samples:
     executed (0 while the queue is empty: during a G4 dwell, which task times by the wall clock, not by servo
     cycles, or a stop for M3/M5;
     collinear G1s merged under G64 P report the last one's line); dout: (n, 4) bool motion.digital-out-00..03;
-    aout: (n, 2) motion.analog-out-00..01; wall_s: wall time of the whole LinuxCNC run (start-up, ~2 s, and
+    aout: (n, 2) motion.analog-out-00..01; spindle: (n,) spindle.0.on; wall_s: wall time of the whole LinuxCNC run (start-up, ~2 s, and
     shut-down included); servo_period_s: the period the rows are spaced by."""
 
     t_s: np.ndarray
@@ -83,6 +84,7 @@ class Samples:
     aout: np.ndarray
     wall_s: float
     servo_period_s: float
+    spindle: np.ndarray | None = None   # (n,) bool spindle.0.on (M3 ... M5)
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -307,6 +309,7 @@ def _trim(raw: np.ndarray, period: float, wall: float) -> Samples:
         aout=cols[sl, 8:10].copy(),
         wall_s=wall,
         servo_period_s=period,
+        spindle=cols[sl, 10] != 0,
     )
 
 

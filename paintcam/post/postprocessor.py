@@ -225,8 +225,10 @@ def load_profile(target: str, post_dir: str | Path | None = None) -> Profile:
         controller = controller_from_table(controller_table, str(src)) if controller_table else Controller()
     except (TypeError, ValueError) as exc:
         raise PostError(str(exc)) from None
-    return Profile(target, values, options, src, tuple(dict.fromkeys(s.parent.parent for _, s in chain)),
-                   controller)
+    # templates: "<target>/<template>" under each profile's root, or "<template>" in the folders of the
+    # profiles it extends (a variant under another name uses its base's templates)
+    dirs = [s.parent.parent for _, s in chain] + [s.parent for _, s in chain]
+    return Profile(target, values, options, src, tuple(dict.fromkeys(dirs)), controller)
 
 
 def _validate(v: dict[str, Any], src: Path) -> None:
@@ -543,7 +545,10 @@ def render(program: Program, profile: Profile, cell=None, job_name: str | None =
     for ext, tname in v["files.main"]:
         full = f"{profile.name}/{tname}"
         try:
-            templates.append((ext, env.get_template(full), full))
+            try:
+                templates.append((ext, env.get_template(full), full))
+            except jinja2.TemplateNotFound:
+                templates.append((ext, env.get_template(tname), tname))
         except jinja2.TemplateNotFound:
             raise PostError(f"{profile.source}: template '{tname}' (files.main) not found in "
                             f"{', '.join(str(d / profile.name) for d in profile.template_dirs)}") from None

@@ -63,13 +63,13 @@ def _paint_on_function(on_t: np.ndarray, off_t: np.ndarray, total: float, off_de
     if len(off_t) < len(on_t):
         off_t = np.append(off_t, total + off_delay)
     on_t, off_t = on_t[: len(off_t)], off_t[: len(on_t)]
+    if len(on_t) == 0:
+        return lambda t: np.zeros_like(t)
     knots_t = np.column_stack([on_t, off_t]).ravel()
     knots_f = np.column_stack([np.concatenate([[0.0], np.cumsum(off_t - on_t)[:-1]]),
                                np.cumsum(off_t - on_t)]).ravel()
 
     def paint_on(t: np.ndarray) -> np.ndarray:
-        if len(knots_t) == 0:
-            return np.zeros_like(t)
         return np.interp(t, knots_t, knots_f, left=0.0, right=float(knots_f[-1]))
 
     return paint_on

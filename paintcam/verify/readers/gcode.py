@@ -72,6 +72,8 @@ def _gcode_file(path: Path, b: ReadbackBuilder, pos: list[float], state: dict, f
                 state["feed"] = val / 60.0
             elif letter == "P":
                 p_word = val
+            elif letter == "S" and any(w[0].upper() == "M" and int(float(w[1])) == 3 for w in words):
+                pass   # the spindle speed of an M3 that switches a valve (a profile option)
             elif letter == "M":
                 mm = int(val)
                 if mm in (3, 5, 62, 63, 64, 65):
