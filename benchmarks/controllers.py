@@ -6,7 +6,7 @@ every target, the program is built twice, rendered, read back by the target's re
 the ideal controller (every move at its programmed speed: the dry run before issue 16) and through the
 target's controller model (its profile's [controller]). The table gives per program: moves, the shortest
 move's programmed time, distinct speeds, spray switches, the modelled execution time against the executed
-motion's, RMSE against the executed motion's canvas (ideal and modelled model), over-painted pixels on the
+motion's, RMSE against the plan's and the executed motion's canvas (ideal and modelled), over-painted pixels on the
 modelled canvas (intensity above the target by more than 1/255, as paintcam.plan.quality counts them) and
 predicted stops.
 
@@ -29,8 +29,14 @@ from paintcam.job.motionfile import read_motion_file
 from paintcam.job.planfile import read_plan
 from paintcam.job.programs import _executed_canvas, _target_canvas, job_cell
 from paintcam.plan import quality
+from paintcam.plan import simulate as simulate_plan
 from paintcam.post import build_program, fit_settings, fit_to_controller, load_profile, program_settings, render, write_programs
 from paintcam.verify import read_program, simulate
+
+
+# Today's G-code (before issue 16): the valve on M3/M5, which LinuxCNC does not queue with motion (it stops there)
+M3_PROFILE = 'extends = "gcode"\n[limits]\nswitch_blend_mm = -1\n[options]\nspray_on = "M3 S1000"\nspray_off = "M5"\n' \
+             'spray_on_now = "M3 S1000"\nspray_off_now = "M5"\n'
 
 
 def figures(job: Path, target: str, fitted: bool, cache: dict) -> dict:
@@ -41,9 +47,18 @@ def figures(job: Path, target: str, fitted: bool, cache: dict) -> dict:
         cache["executed"] = _executed_canvas(job, plan)
         cache["target"] = _target_canvas(job)
         cache["motion"] = read_motion_file(job / "motion.npz")
+        planned = simulate_plan(plan)
+        cache["planned"] = planned[-1] if planned else np.zeros(plan.shape, np.float32)
     executed, executed_s = cache["executed"]
     meta, layers = cache["motion"]
-    profile = load_profile(target)
+    posts = None
+    if target == "gcode" and not fitted:
+        posts = Path(tempfile.mkdtemp()) / "posts"
+        (posts / "gcode_m3").mkdir(parents=True)
+        (posts / "gcode_m3" / "profile.toml").write_text(M3_PROFILE)
+        profile = load_profile("gcode_m3", posts)
+    else:
+        profile = load_profile(target)
     t0 = time.perf_counter()
     program = build_program(job.name, meta, layers, report["layers"], program_settings(profile, cell) if fitted
                             else program_settings(profile, cell, switch_blend=False))
@@ -74,6 +89,8 @@ def figures(job: Path, target: str, fitted: bool, cache: dict) -> dict:
         "time_vs_executed": sim.time_s / executed_s - 1.0,
         "ideal_time_vs_executed": ideal.time_s / executed_s - 1.0,
         "rmse_ideal": rmse(ideal.canvas, executed),
+        "rmse_plan_ideal": rmse(ideal.canvas, cache["planned"]),
+        "rmse_plan_modelled": rmse(sim.canvas, cache["planned"]),
         "rmse_modelled": rmse(sim.canvas, executed),
         "rmse_target": quality(sim.canvas, cache["target"]).rmse,
         "overpaint": quality(sim.canvas, cache["target"]).overpaint_fraction,
@@ -101,14 +118,15 @@ def main() -> None:
         rep = cache["report"]
         print(f"\n## {job} (cell {rep.get('cell', {}).get('name', '?')}, executed motion "
               f"{rows[0][2]['executed_s']:,.0f} s, plan RMSE {rep['quality']['rmse']:.4f})\n")
-        print("| target | program | moves | shortest move | distinct speeds | spray switches | time (vs motion) "
-              "| RMSE vs motion, ideal | RMSE vs motion, modelled | RMSE vs target | over-painted | predicted stops "
-              "| skipped | fit, simulate |")
+        print("| target | program | moves | shortest move | distinct speeds | spray switches | time on the model "
+              "(vs motion) | RMSE vs plan, ideal / modelled | RMSE vs motion, ideal / modelled | RMSE vs target "
+              "| over-painted | predicted stops | skipped | fit, simulate |")
         print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         for target, kind, f in rows:
             print(f"| {target} | {kind} | {f['moves']:,} | {f['shortest_ms']:.2f} ms | {f['speeds']:,} | "
                   f"{f['switches']:,} | {f['time_s']:,.0f} s ({100 * f['time_vs_executed']:+.2f} %) | "
-                  f"{f['rmse_ideal']:.4f} | {f['rmse_modelled']:.4f} | {f['rmse_target']:.4f} | "
+                  f"{f['rmse_plan_ideal']:.4f} / {f['rmse_plan_modelled']:.4f} | "
+                  f"{f['rmse_ideal']:.4f} / {f['rmse_modelled']:.4f} | {f['rmse_target']:.4f} | "
                   f"{100 * f['overpaint']:.2f} % | {f['stops']:,} | {f['skipped']:,} | {f['fit_s']:.1f} s, "
                   f"{f['sim_s']:.1f} s |", flush=True)
 

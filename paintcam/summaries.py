@@ -157,7 +157,8 @@ def run_summary(report: dict, programs: dict, verified: dict, out_dir: Path) -> 
         v = verified.get(target, {})
         files = p["main"] + (f" + {len(p['files']) - 1} files" if len(p["files"]) > 1 else "")
         result = ("passed" if v.get("passed") else "FAILED") if v else "not run"
-        table.add_row(target, f"{p['moves']:,} moves, {p['time_s']:,.0f} s; dry run {result}: RMSE vs target "
+        run_s = v.get("time_s", p["time_s"])
+        table.add_row(target, f"{p['moves']:,} moves, {run_s:,.0f} s on its controller; dry run {result}: RMSE vs target "
                       f"{v.get('rmse_vs_target', float('nan')):.4f}, vs motion {v.get('rmse_vs_executed', float('nan')):.5f}",
                       f"{p['folder']}/{files}")
     table.add_row("compute", f"{report['compute_s']:.1f} s plan and motion", str(out_dir))

@@ -122,6 +122,11 @@ def available() -> str | None:
     return None
 
 
+def required() -> bool:
+    """With PAINTCAM_REQUIRE_LINUXCNC=1 (.ci/run sets it) a missing LinuxCNC fails the tests, else skips them."""
+    return os.environ.get("PAINTCAM_REQUIRE_LINUXCNC", "") not in ("", "0")
+
+
 def run_program(ngc: Path, *, speed_mm_s=(1000.0, 1000.0, 1000.0), accel_mm_s2=(5000.0, 5000.0, 5000.0),
                 travel_mm=((-10.0, 2000.0), (-10.0, 2000.0), (-10.0, 500.0)), servo_period_s: float = 0.001,
                 timeout_s: float = 300.0, workdir: Path | None = None) -> Samples:

@@ -20,14 +20,17 @@ import cv2
 import numpy as np
 import pytest
 
-from linuxcnc_sim import available, run_program
+from linuxcnc_sim import available, required, run_program
 from paintcam.cli import main
 from paintcam.motion import default_gantry
 from paintcam.post import Comment, Dwell, LayerInfo, MoveJ, MoveL, Program, SprayOff, SprayOn, emit, load_profile, \
     write_programs
 from paintcam.verify import deposit_samples, read_program, simulate
 
-pytestmark = pytest.mark.skipif(available() is not None, reason=str(available()))
+_reason = available()
+if _reason is not None and required():
+    raise RuntimeError(f"PAINTCAM_REQUIRE_LINUXCNC is set, but {_reason}")
+pytestmark = pytest.mark.skipif(_reason is not None, reason=_reason or "")
 
 
 def _rmse(a: np.ndarray, b: np.ndarray) -> float:

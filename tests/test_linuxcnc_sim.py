@@ -21,6 +21,8 @@ import numpy as np
 import pytest
 
 _reason = linuxcnc_sim.available()
+if _reason is not None and linuxcnc_sim.required():
+    raise RuntimeError(f"PAINTCAM_REQUIRE_LINUXCNC is set, but {_reason}")
 pytestmark = pytest.mark.skipif(_reason is not None, reason=_reason or "")
 
 A = 5000.0  # mm/s^2, the harness's default per-axis acceleration

@@ -144,7 +144,10 @@ def _write_rendered(job: Path, report: dict[str, Any], emitted: list, warnings: 
         files = write_programs(job / "programs" / target, em)
         out[target] = {"folder": str(Path("programs") / target), "main": em.main, "files": [f.name for f in files],
                        "parts": em.parts,
-                       "moves": len(program.moves), "time_s": program.time_s,
+                       "moves": len(program.moves),
+                       # the controller model's time (the programmed one: every move at its speed)
+                       "time_s": em.meta.get("fit", {}).get("modelled_time_s", program.time_s),
+                       "programmed_time_s": program.time_s,
                        "lines": sum(t.count("\n") for t in em.files.values()),
                        "bytes": sum(len(t) for t in em.files.values()),
                        "warnings": warnings + em.meta.get("warnings", []),

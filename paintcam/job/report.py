@@ -24,6 +24,7 @@ def _layer_entry(plan: Plan, k: int) -> dict[str, Any]:
         "path_length_mm": layer.path_length_mm,
         "paint_time_s": layer.paint_time_s,
         "paths": layer.paths.n_paths,
+        "spray_switches": 2 * layer.paths.n_paths,   # every path: spray on at its start, off at its end
         "points": len(layer.paths),
         "passes": layer.passes,
         "spacing_mm": layer.spacing_mm,

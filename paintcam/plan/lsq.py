@@ -45,7 +45,7 @@ from scipy.sparse import csr_matrix
 from .spray import Stroke, stroke_kernel
 from .timing import DepositOperator
 
-__all__ = ["LayerOperator", "LsqRecord", "LsqSettings", "solve_lsq", "valve_rule"]
+__all__ = ["LayerOperator", "LsqRecord", "LsqSettings", "solve_lsq", "valve_floor", "valve_rule"]
 
 
 @dataclass(frozen=True)
@@ -304,6 +304,22 @@ def valve_rule(on: np.ndarray, t: np.ndarray, floor: np.ndarray, ds: np.ndarray,
     return on, bridged, removed
 
 
+def valve_floor(on: np.ndarray, floor: np.ndarray, ds: np.ndarray, offsets: np.ndarray, min_on_s: float) -> np.ndarray:
+    """The least dwell (s) per point so that every spray-on piece of ``on`` lasts ``min_on_s``: the speed
+    limit's ``floor``, raised along a piece by its share (by arc length) of what the piece lacks."""
+    low = floor.copy()
+    if min_on_s <= 0:
+        return low
+    for a, b in zip(offsets[:-1], offsets[1:]):
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], on[a:b].astype(np.int8), [0]])))
+        for s0, e in zip(edges[::2] + a, edges[1::2] + a):
+            have = floor[s0:e].sum()
+            if have < min_on_s:
+                w = ds[s0:e] / ds[s0:e].sum() if ds[s0:e].sum() > 0 else np.full(e - s0, 1.0 / (e - s0))
+                low[s0:e] = np.maximum(floor[s0:e], min_on_s * w)
+    return low
+
+
 def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.ndarray], strokes: Sequence[Stroke],
               px_per_mm: float, vmax_px_s: float, settings: LsqSettings = LsqSettings(),
               progress: Callable[[float], None] | None = None,
@@ -315,7 +331,8 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     ``ds[k]``: arc length (px) per point, ``strokes[k]``: its stroke; ``vmax_px_s``: speed limit in px/s.
     Every point that is on has ``t >= ds / vmax``. With ``path_offsets`` (per layer, where each path
     starts) and ``valve_s`` = (min_on_s, min_off_s), the switched mask follows :func:`valve_rule` (gaps
-    crossed at ``vmax``) before the floored solve.
+    crossed at ``vmax``) before the floored solve, whose floor :func:`valve_floor` raises so that every
+    piece lasts ``min_on_s``.
     """
     s = settings
     record = LsqRecord()
@@ -350,6 +367,7 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
                                          valve_s[0], valve_s[1], vmax_px_s)
             record.valve_bridged += nb
             record.valve_removed += nr
+            floor[a:b] = valve_floor(on[a:b], floor[a:b], ds_all[a:b], np.asarray(offsets), valve_s[0])
     # floored solve on the canvas grid itself: over-paint is decided within a gray level, closer than the
     # coarse grids' interpolation (about 0.5 % of the deposit) can tell
     if any(m > 1 for m in factors):
