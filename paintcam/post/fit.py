@@ -12,9 +12,12 @@ time along the path:
    speed is closer, while every point they pass stays within ``chord_mm`` of the merged move. The merged
    move takes the same time over the same path: the paint moves along it by at most its length.
 2. **Speeds.** The controller model times the program; every straight move's speed is scaled by its
-   modelled time over its planned time, and again, ``iterations`` times (the motion loop does the same
-   through Ruckig). Speeds stay within [``min_speed_mm_s``, ``max_speed_mm_s``] and the machine's limit
-   along the move.
+   modelled time over its planned time (to the power ``gain``), and again, ``iterations`` times (the
+   motion loop does the same through Ruckig); the best round is kept. Speeds stay within
+   [``min_speed_mm_s``, ``max_speed_mm_s``] and the machine's limit along the move.
+3. **Stuck moves.** A move still more than ``stuck_error`` off its time (the plan changes speed from move
+   to move faster than the controller, which joins moves at the slower one's speed, follows) merges into a
+   neighbour as in 1, and 2 runs again; ``stuck_rounds`` times at most.
 
 Units: mm, s, mm/s. A fitted move's ``time_s`` is its programmed time (length over speed); the controller
 model's time is in the figures.
@@ -39,6 +42,9 @@ class FitSettings:
     time_margin: float = 1.05        # a move shorter than this x the controller's shortest move merges
     lookahead_margin: float = 1.2    # ... or shorter than this x its share of the stopping distance
     iterations: int = 8
+    gain: float = 0.7                # the loop scales speeds by (modelled / planned time) ** gain
+    stuck_error: float = 0.1         # a move still this far off its time after the loop merges into a neighbour
+    stuck_rounds: int = 2            # ... and the loop runs again, this many times at most
     min_speed_mm_s: float = 0.01
     max_speed_mm_s: float = 5000.0
 
@@ -84,12 +90,13 @@ def _within_chord(points: list[np.ndarray], a: np.ndarray, b: np.ndarray, chord_
     return True
 
 
-def _merge_run(run: list[MoveL], start: np.ndarray, too_short, chord_mm: float) -> list[MoveL]:
-    """Merge the short moves of one run (consecutive straight moves from ``start``), each into the neighbour
-    whose speed is closer (the paint it moves along the path is the smaller), while the chord allows."""
+def _merge_run(run: list[MoveL], start: np.ndarray, too_short, chord_mm: float, stuck: set[int]) -> list[MoveL]:
+    """Merge the short moves of one run (consecutive straight moves from ``start``), and those in ``stuck``
+    (by ``id``), each into the neighbour whose speed is closer (the paint it moves along the path is the
+    smaller), while the chord allows."""
     pts = [start] + [np.asarray(m.xyz_mm, float) for m in run]
-    # each merged move: [first point index, last point index, time]
-    moves = [[k, k + 1, m.time_s] for k, m in enumerate(run)]
+    # each merged move: [first point index, last point index, time, stuck]
+    moves = [[k, k + 1, m.time_s, id(m) in stuck] for k, m in enumerate(run)]
 
     def length(m) -> float:
         return float(np.linalg.norm(pts[m[1]] - pts[m[0]]))
@@ -103,7 +110,7 @@ def _merge_run(run: list[MoveL], start: np.ndarray, too_short, chord_mm: float) 
     i = 0
     while i < len(moves):
         m = moves[i]
-        if m[2] <= 0 or not too_short(length(m), m[2]):
+        if m[2] <= 0 or not (m[3] or too_short(length(m), m[2])):
             i += 1
             continue
         options = [j for j in (i - 1, i + 1) if 0 <= j < len(moves)
@@ -113,21 +120,23 @@ def _merge_run(run: list[MoveL], start: np.ndarray, too_short, chord_mm: float) 
             continue
         j = min(options, key=lambda j: abs(speed(moves[j]) - speed(m)))
         a, b = min(i, j), max(i, j)
-        moves[a:b + 1] = [[moves[a][0], moves[b][1], moves[a][2] + moves[b][2]]]
+        moves[a:b + 1] = [[moves[a][0], moves[b][1], moves[a][2] + moves[b][2], False]]
         i = a   # look at the merged move again
     out = []
-    for first, last, t in moves:
+    for first, last, t, _ in moves:
         end = run[last - 1]
         out.append(MoveL(end.xyz_mm, float(np.linalg.norm(pts[last] - pts[first])) / t if t > 0 else end.speed_mm_s,
                          t, end.blend_mm, end.kind))
     return out
 
 
-def _merge(program: Program, c: Controller, cell, s: FitSettings) -> tuple[list, int]:
-    """Step 1 of the module docstring: the instructions with short moves merged, and how many merged."""
+def _merge(program: Program, c: Controller, cell, s: FitSettings, stuck: set[int] | None = None
+           ) -> tuple[list, int]:
+    """Step 1 of the module docstring: the instructions with short moves (and the ``stuck`` ones, by
+    ``id``) merged, and how many merged."""
     t_min = max(c.min_move_s, c.stop_below_s) * s.time_margin
     a_path = float(min(cell.limits.accel_mm_s2)) if c.accel_mm_s2 <= 0 else c.accel_mm_s2
-    n_ahead = c.lookahead_moves if c.lookahead_moves > 0 else 0
+    n_ahead = max(0, c.lookahead_moves)
 
     def too_short(length: float, time_s: float) -> bool:
         if time_s < t_min:
@@ -144,7 +153,7 @@ def _merge(program: Program, c: Controller, cell, s: FitSettings) -> tuple[list,
     def flush() -> None:
         nonlocal merged, run, run_start
         if run:
-            new = _merge_run(run, run_start, too_short, s.chord_mm) if run_start is not None else run
+            new = _merge_run(run, run_start, too_short, s.chord_mm, stuck or set()) if run_start is not None else run
             merged += len(run) - len(new)
             out.extend(new)
         run, run_start = [], None
@@ -169,15 +178,9 @@ def _merge(program: Program, c: Controller, cell, s: FitSettings) -> tuple[list,
     return out, merged
 
 
-def fit_to_controller(program: Program, controller: Controller, cell, settings: FitSettings = FitSettings(),
-                      start_xyz_mm: tuple[float, float, float] | None = None) -> tuple[Program, dict]:
-    """The program made for ``controller`` (module docstring) and the figures of the fit: moves merged, the
-    worst and the RMS relative time error per straight move before and after, the modelled time."""
-    if controller.ideal:
-        return program, {"merged_moves": 0, "iterations": 0}
-    instructions, merged = _merge(program, controller, cell, settings)
-    moves = [i for i in instructions if i.op in ("MoveL", "MoveJ")]
-    start = start_xyz_mm if start_xyz_mm is not None else (moves[0].xyz_mm if moves else (0.0, 0.0, 0.0))
+def _loop(program: Program, instructions: list, controller: Controller, cell, settings: FitSettings, start):
+    """Step 2: the speeds looped through the controller model; (rows' program index, the best speeds, their
+    timing, the RMS history, the relative time error per row, the row lengths, which rows are straight)."""
     prog = replace(program, instructions=tuple(instructions))
     xyz, speed, blend, dwell, is_dwell, index = _rows(prog, start)
     accel = _accel(cell, xyz)
@@ -195,7 +198,7 @@ def fit_to_controller(program: Program, controller: Controller, cell, settings: 
         hi = np.minimum(hi, np.where(length > 0, length / (1.05 * controller.stop_below_s), hi))
     v = np.where(straight, np.clip(speed, settings.min_speed_mm_s, hi), speed)
     history: list[float] = []
-    best: tuple[float, np.ndarray, object] | None = None
+    best = None
     for it in range(settings.iterations + 1):
         tm = time_moves(controller, xyz, v, blend, dwell, is_dwell, accel)
         modelled = tm.per_row_time(len(xyz))
@@ -203,20 +206,47 @@ def fit_to_controller(program: Program, controller: Controller, cell, settings: 
         rms = float(np.sqrt(np.mean(rel[straight] ** 2))) if straight.any() else 0.0
         history.append(rms)
         if best is None or rms < best[0]:
-            best = (rms, v.copy(), tm)
+            best = (rms, v.copy(), tm, rel)
         if it == settings.iterations:
             break
         # damped: a move's speed also moves its neighbours' joins
-        v = np.where(straight, np.clip(v * (1.0 + rel) ** 0.7, settings.min_speed_mm_s, hi), v)
-    assert best is not None
+        v = np.where(straight, np.clip(v * (1.0 + rel) ** settings.gain, settings.min_speed_mm_s, hi), v)
+    _, v, tm, rel = best
+    return index, v, tm, history, rel, length, straight
+
+
+def fit_to_controller(program: Program, controller: Controller, cell, settings: FitSettings = FitSettings(),
+                      start_xyz_mm: tuple[float, float, float] | None = None) -> tuple[Program, dict]:
+    """The program made for ``controller`` (module docstring) and the figures of the fit: moves merged, the
+    RMS relative time error per straight move before and after, the modelled time."""
+    if controller.ideal:
+        return program, {"merged_moves": 0, "iterations": 0}
+    instructions, merged = _merge(program, controller, cell, settings)
+    moves = [i for i in instructions if i.op in ("MoveL", "MoveJ")]
+    start = start_xyz_mm if start_xyz_mm is not None else (moves[0].xyz_mm if moves else (0.0, 0.0, 0.0))
+    index, v, tm, history, rel, length, straight = _loop(program, instructions, controller, cell, settings, start)
+    rounds = [history]
+    for _ in range(settings.stuck_rounds):
+        # moves the loop could not bring within stuck_error of their time (a speed change faster than the
+        # controller follows from move to move): merged into a neighbour, then looped again
+        stuck = {id(instructions[k]) for r, k in enumerate(index) if k >= 0 and straight[r]
+                 and abs(rel[r]) > settings.stuck_error}
+        if not stuck:
+            break
+        again, more = _merge(replace(program, instructions=tuple(instructions)), controller, cell, settings, stuck)
+        if more == 0:
+            break
+        instructions, merged = again, merged + more
+        index, v, tm, history, rel, length, straight = _loop(program, instructions, controller, cell, settings,
+                                                             start)
+        rounds.append(history)
+    history = [h for r in rounds for h in r]
     err_before = (float(np.abs(history[0])), history[0])
-    _, v, tm = best
     out = list(instructions)
     for r, k in enumerate(index):
         if k >= 0 and out[k].op == "MoveL" and straight[r]:
             # the renderers write a move's speed as its length over its time: the programmed time
             out[k] = replace(out[k], speed_mm_s=float(v[r]), time_s=float(length[r] / v[r]))
-    rel = np.where(straight, modelled / np.where(planned > 0, planned, 1.0) - 1.0, 0.0)
     figures = {
         "controller": controller.name,
         "merged_moves": merged,
@@ -225,9 +255,10 @@ def fit_to_controller(program: Program, controller: Controller, cell, settings: 
         "time_error_after": {"worst": float(np.abs(rel).max()) if straight.any() else 0.0,
                              "rms": float(np.sqrt(np.mean(rel[straight] ** 2))) if straight.any() else 0.0},
         "rms_history": history,
+        "rounds": len(rounds),
         "modelled_time_s": tm.total_s,
         "predicted_stops": int(sum(tm.stops().values())),
-        "distinct_speeds": int(len(np.unique(np.round(v[straight], 3)))) if straight.any() else 0,
+        "distinct_speeds": len(np.unique(np.round(v[straight], 3))) if straight.any() else 0,
     }
     return replace(program, instructions=tuple(out)), figures
 
