@@ -309,11 +309,14 @@ def _flat(per_station: dict) -> dict:
               help="The job folder the programs were made from (its plan, motion and target).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
 def verify_cmd(programs: tuple[Path, ...], job_dir: Path, quiet: bool) -> None:
-    """Dry run: read PROGRAM files back (each a main file; its parts are read from beside it), simulate
-    the canvas as the controller would run them, and compare it with the target, the plan and the
-    executed motion: RMSE, paint time (s), the largest deviation and where (mm). Draws
-    JOB_DIR/verify_<target>.png and adds `verify` to report.json. Exits 1 if a program does not paint
-    the executed motion's canvas within RMSE 0.002 or does not take its time within 1 %.
+    """Dry run: read PROGRAM files back (each a main file; its parts are read from beside it), run them
+    through the model of the controller that executes them (the target profile's [controller]: its
+    interpolation cycle, look-ahead, blends, shortest move, I/O grid; sampled every cycle) and through
+    the ideal one (every move at its programmed speed), and compare the canvas with the target, the plan
+    and the executed motion: RMSE, time (s), predicted stops, the largest deviation and where (mm). Draws
+    JOB_DIR/verify_<target>.png (dose-error maps, achieved/programmed speed per move) and adds `verify`
+    to report.json. Exits 1 if a program does not paint the executed motion's canvas within RMSE 0.005 on
+    its controller model, or does not take its time within 2 % (0.002 and 1 % with no model).
     """
     from .job import verify_job
 

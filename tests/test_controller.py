@@ -164,3 +164,21 @@ def test_shipped_profiles_declare_a_cited_controller():
         assert not c.ideal and c.cycle_s > 0 and c.source, target
     assert load_profile("kuka_krl").controller.cycle_s == 0.012
     assert load_profile("gcode").controller.min_move_cycles == 1.02
+
+
+def test_join_max_and_kuka_advance_bounds(tmp_path):
+    from paintcam.post import PostError
+
+    pts = [(0, 0, 0), (100, 0, 0), (200, 0, 0)]
+    tm = time_moves(_model(join="max"), *_rows(pts, [400.0, 100.0]))
+    assert tm.v_end[1] == pytest.approx(400.0)
+    # the KRL program sets $ADVANCE from the look-ahead: KRL takes 1 to 5
+    user = tmp_path / "kuka_krl"
+    user.mkdir()
+    (user / "profile.toml").write_text('extends = "kuka_krl"\n[controller]\nlookahead_moves = 8\n')
+    with pytest.raises(PostError, match=r"\$ADVANCE"):
+        load_profile("kuka_krl", tmp_path)
+    from pathlib import Path
+
+    golden = Path(__file__).parent / "golden" / "kuka_krl" / "demo_job.src"
+    assert load_profile("kuka_krl").controller.lookahead_moves == 5 and "$ADVANCE = 5" in golden.read_text()

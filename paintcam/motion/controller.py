@@ -59,7 +59,7 @@ class Controller:
     accel_mm_s2: float = 0.0             # path acceleration (0: the cell's, along each move)
     path_accel_fraction: float = 1.0     # of that, along a blended path (LinuxCNC keeps half for blends: 0.5)
     normal_accel_fraction: float = 1.0   # of the path acceleration, across the path in a blend
-    join: str = "min"                    # "min": at a join at most the slower move's speed; "ideal": no limit
+    join: str = "min"                    # at a join at most the slower ("min") or the faster ("max") move's speed
     corner_stop_deg: float = 180.0       # a join turning by more than this stops
     blend: str = "deviation"             # "deviation" (G64 P) or "radius" (zones)
     blend_mm: float = 0.0                # the blend where the program gives none (0: as large as the moves allow)
@@ -84,7 +84,7 @@ class Controller:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-_CHOICES = {"join": ("min", "ideal"), "blend": ("deviation", "radius"), "overlap": ("shrink", "skip")}
+_CHOICES = {"join": ("min", "max"), "blend": ("deviation", "radius"), "overlap": ("shrink", "skip")}
 
 
 def controller_from_table(table: dict[str, Any], where: str) -> Controller:
@@ -115,7 +115,7 @@ def controller_from_table(table: dict[str, Any], where: str) -> Controller:
     c = Controller(**kwargs)
     if c.corner_stop_deg > 180:
         raise ValueError(f"{where}: [controller] corner_stop_deg = {c.corner_stop_deg}: at most 180")
-    if not 0 < c.zone_fraction <= 0.5 and c.zone_fraction != 0:
+    if not 0 < c.zone_fraction <= 0.5:
         raise ValueError(f"{where}: [controller] zone_fraction = {c.zone_fraction}: in (0, 0.5]")
     if not 0 < c.path_accel_fraction <= 1:
         raise ValueError(f"{where}: [controller] path_accel_fraction = {c.path_accel_fraction}: in (0, 1]")
@@ -177,8 +177,7 @@ def _arc_radius(c: Controller, turn: np.ndarray, blend: np.ndarray, l0: np.ndarr
         tangent = radius / np.maximum(tan_h, 1e-300)
     else:
         tangent = blend
-    if c.zone_fraction > 0:
-        tangent = np.minimum(tangent, c.zone_fraction * np.minimum(l0, l1))
+    tangent = np.minimum(tangent, c.zone_fraction * np.minimum(l0, l1))
     return tangent * tan_h
 
 
@@ -218,8 +217,7 @@ def _insert_arcs(c: Controller, xyz, speed, blend, dwell_s, is_dwell, accel, hol
         tangent = np.minimum(blend[i] * sh / np.maximum(1.0 - sh, 1e-300), 1e12) / np.maximum(tan_h, 1e-300)
     else:
         tangent = blend[i].copy()
-    frac = c.zone_fraction if c.zone_fraction > 0 else 0.5
-    tangent = np.minimum(tangent, frac * np.minimum(length[i], length[j]))
+    tangent = np.minimum(tangent, c.zone_fraction * np.minimum(length[i], length[j]))
     radius = tangent * tan_h
     a_n = c.normal_accel_fraction * np.minimum(accel[i], accel[j])
     v_arc = np.minimum(np.maximum(speed[i], speed[j]), np.sqrt(a_n * np.maximum(radius, 0.0)))

@@ -7,16 +7,19 @@ limits).
 
 **Out.** :func:`build_program` makes the robot-neutral :class:`Program` (STYLE.md 5): ``MoveL``, ``MoveJ``,
 ``SprayOn``, ``SprayOff``, ``Dwell``, ``Comment``, with a speed and a blend on every move (mm, mm/s, s).
+:func:`fit_to_controller` makes it for the controller that runs it (short moves merged, speeds looped
+through the profile's controller model so that the controller's time along the path is the plan's).
 :func:`emit` renders it for a target (:func:`load_profile`: ``postprocessors/<target>/``, a Jinja template
 and a TOML profile; units, precision, lines per file, I/O names come from the profile, never from the
 code) after the pre-flight checks (:func:`preflight`: no speed, position, standoff or flow outside the
 declared limits), and returns the files' text (:class:`Emitted`); :func:`write_programs` writes them
 atomically, the folder swapped in whole.
 
-Inside: ``program`` (the Program and its verbs), ``orient`` (orientation conversions: rotation matrices,
-roll-pitch-yaw, quaternions, rotation vectors), ``postprocessor`` (profiles, pre-flight, rendering,
-splitting, writing). This stage imports only :mod:`paintcam.motion` (the controller model, ``fit``) and :mod:`paintcam.base`: it
-knows nothing of the plan.
+Inside: ``program`` (the Program and its verbs), ``fit`` (the program made for its controller), ``orient``
+(orientation conversions: rotation matrices, roll-pitch-yaw, quaternions, rotation vectors),
+``postprocessor`` (profiles, pre-flight, rendering, splitting, writing). This stage imports only
+:mod:`paintcam.motion` (the controller model, for ``fit``) and :mod:`paintcam.base`: it knows nothing of the
+plan.
 """
 
 from __future__ import annotations

@@ -225,6 +225,9 @@ def load_profile(target: str, post_dir: str | Path | None = None) -> Profile:
         controller = controller_from_table(controller_table, str(src)) if controller_table else Controller()
     except (TypeError, ValueError) as exc:
         raise PostError(str(exc)) from None
+    if values["target.language"] == "kuka_krl" and controller_table and not 1 <= controller.lookahead_moves <= 5:
+        raise PostError(f"{src}: [controller] lookahead_moves = {controller.lookahead_moves}: the program sets "
+                        "$ADVANCE to it, which KRL takes from 1 to 5")
     # templates: "<target>/<template>" under each profile's root, or "<template>" in the folders of the
     # profiles it extends (a variant under another name uses its base's templates)
     dirs = [s.parent.parent for _, s in chain] + [s.parent for _, s in chain]
@@ -378,8 +381,10 @@ def _number_moves(lines: list[Line]) -> None:
         if ln.op in ("MoveL", "MoveJ"):
             n += 1
             ln.n = n
-            ln.v_new = ln.v != last_v
-            last_v = ln.v
+            if ln.op == "MoveL":
+                # a travel move (G0, PTP) does not change the straight moves' modal speed
+                ln.v_new = ln.v != last_v
+                last_v = ln.v
 
 
 # -- pre-flight --------------------------------------------------------------------------------------------
@@ -555,6 +560,7 @@ def render(program: Program, profile: Profile, cell=None, job_name: str | None =
         except jinja2.TemplateSyntaxError as exc:
             raise PostError(f"{exc.filename or full}: line {exc.lineno}: {exc.message}") from None
     context = {"program": program, "layers": program.layers, "opt": profile.options, "profile": v,
+               "controller": profile.controller,
                "job": job, "frames": frames, "cell": _comment(cell.name if cell is not None else program.cell, profile),
                "valve_on_delay_s": program.valve_on_delay_s, "valve_off_delay_s": program.valve_off_delay_s,
                "time_s": _fmt(program.time_s, 1, False), "n_moves": len(program.moves),

@@ -1,11 +1,15 @@
 """The dry run: a program read back -> the canvas it paints -> compared with the target, the plan and the
 executed motion.
 
-The controller model: every move runs at its programmed speed from start to end (rapid and joint moves at
-the machine's speed along their direction), dwells stand still, and the spray switches where the program
-switches it; the paint follows each command after the valve delay the job was planned with. Each move's
-time is spread along it in pieces of at most half a pixel and convolved with the stroke of the layer whose
-standoff the move is at. Canvas frame, mm, s.
+Two controller models. The ideal one (no ``controller``, or an ideal one): every move runs at its
+programmed speed from start to end (rapid and joint moves at the machine's speed along their direction),
+dwells stand still. A target's model (:class:`paintcam.motion.Controller`, from its profile's
+``[controller]``): the controller's own time law (:func:`paintcam.motion.time_moves`: acceleration,
+joins, blends, look-ahead, shortest move), its TCP sampled every interpolation cycle and straight between
+the samples, outputs on the cycle grid. Either way the spray switches where the program switches it and
+the paint follows each command after the valve delay the job was planned with; the paint is spread along
+the path in pieces of at most half a pixel and convolved with the stroke of the layer whose standoff it
+is at. Canvas frame, mm, s.
 """
 
 from __future__ import annotations

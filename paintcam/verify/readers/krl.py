@@ -47,7 +47,7 @@ _INT_DECL = _re(r"GLOBAL\s+INTERRUPT\s+DECL\s+\d+\s+WHEN\s+\$STOPMESS\s*==\s*TRU
 _INT_ON = _re(r"INTERRUPT\s+ON\s+\d+")
 _BAS = _re(rf"BAS\s*\(\s*#(INITMOV|VEL_PTP)\s*,\s*({_NUM})\s*\)")
 _FRAME = _re(rf"\$(TOOL|BASE)\s*=\s*{_AGG}")
-_SYSVAR = _re(rf"\$(VEL\.CP|ACC\.CP|APO\.CDIS|APO\.CVEL)\s*=\s*({_NUM})")
+_SYSVAR = _re(rf"\$(VEL\.CP|ACC\.CP|APO\.CDIS|APO\.CVEL|ADVANCE)\s*=\s*({_NUM})")
 _OUT = _re(r"\$OUT\s*\[\s*(\d+)\s*\]\s*=\s*(TRUE|FALSE)")
 _TRIGGER = _re(r"TRIGGER\s+WHEN\s+DISTANCE\s*=\s*(\S+?)\s+DELAY\s*=\s*(\S+?)\s+DO\s+\$OUT\s*\[\s*(\d+)\s*\]\s*=\s*(TRUE|FALSE)")
 _MOVE = _re(rf"(LIN|PTP)\s+(?:{_AGG}|({_NAME}))(?:\s+(C_DIS|C_VEL))?")
@@ -231,6 +231,8 @@ def _statement(mod: _Module, lineno: int, line: str, raw: str, b: ReadbackBuilde
             state["vel_m_s"] = value
         elif m.group(1).upper() == "APO.CDIS":
             state["cdis_mm"] = value
+        elif m.group(1).upper() == "ADVANCE" and not (value == int(value) and 0 <= value <= 5):
+            raise _error(path, lineno, raw, "$ADVANCE must be a whole number 0-5")
         return
     m = _WAIT.fullmatch(line)
     if m:
