@@ -368,3 +368,16 @@ def test_an_option_outside_its_choices_names_itself(tmp_path):
     with pytest.raises(InputError, match=r"'options.linear_move' is 'movec'; it must be one of 'movep', 'movel'"):
         post.load_profile("ur_script", user)
     assert post.load_profile("kuka_krl").options["travel"] == "LIN"
+
+
+def test_a_straight_line_stays_straight_whatever_the_float_noise():
+    """241.31249999999997, 241.3125 and 241.31250000000003 are one y of one line: rounded apart to 3 decimals
+    they would put 1 um kinks into it, which LinuxCNC blends as corners at the faster move's speed."""
+    from paintcam.post import Comment, LayerInfo, MoveJ, MoveL, Program, SprayOff, SprayOn
+
+    ys = [241.31249999999997, 241.3125, 241.31250000000003] * 4
+    moves = [MoveJ((0.0, ys[0], 20.0), 250.0, 0.0, 0.0, "travel"), SprayOn()]
+    moves += [MoveL((float(k + 1), y, 20.0), 10.0 + k, 0.1, 0.2, "paint") for k, y in enumerate(ys)]
+    prog = Program("line", (Comment("x"), *moves, SprayOff()), (LayerInfo(1, 9.0, 20.0, len(ys), 1.2),), "c")
+    text = post.emit(prog, "gcode", gantry_cell()).files["line.ngc"]
+    assert {w for w in text.split() if re.fullmatch(r"Y[-0-9.]+", w)} == {"Y241.312"}

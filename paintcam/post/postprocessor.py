@@ -293,7 +293,7 @@ def _comment(text: str, profile: Profile) -> str:
 
 
 def _fmt(x: float, decimals: int, trim: bool) -> str:
-    s = f"{x:.{decimals}f}"
+    s = f"{round(x, 9) + 0.0:.{decimals}f}"   # float noise first (see _lines)
     if s.startswith("-") and float(s) == 0.0:
         s = s[1:]
     if trim and "." in s:
@@ -356,7 +356,10 @@ def _lines(program: Program, profile: Profile) -> list[Line]:
                 out.append(Line(op))
             continue
         if op in ("MoveL", "MoveJ"):
-            xr = tuple(round(c * lf * q) / q for c in ins.xyz_mm)  # rounded, in profile units
+            # rounded, in profile units; float noise first (241.31249999999997 and 241.3125000000001 are one
+            # coordinate of one straight line: rounded apart, they would put a 1 um kink into it, which a
+            # controller blends as a corner)
+            xr = tuple(round(round(c * lf, 9) * q) / q for c in ins.xyz_mm)
             speed = ins.speed_mm_s
             if prev is not None and ins.time_s > 0:
                 speed = math.dist(xr, prev) / lf / ins.time_s
