@@ -82,6 +82,12 @@ def test_the_program_paints_on_linuxcnc_as_planned_and_as_modelled(job):
     c = load_profile("gcode").controller
     model = simulate(rb, strokes, plan.shape, plan.px_per_mm, cell, controller=c)
     report = json.loads((job / "report.json").read_text())
+    from paintcam.plan import simulate as plan_canvases
+
+    planned = plan_canvases(plan)[-1]
+    print(f"\nLinuxCNC {real.time_s:.3f} s, model {model.time_s:.3f} s, motion {executed_s:.3f} s; RMSE LinuxCNC vs "
+          f"motion {_rmse(real.canvas, executed):.5f}, vs model {_rmse(real.canvas, model.canvas):.5f}, vs plan "
+          f"{_rmse(real.canvas, planned):.5f} (motion vs plan {_rmse(executed, planned):.5f})")
     assert report["verify"]["gcode"]["passed"]
     # LinuxCNC paints the executed motion's canvas (the plan's as the machine runs it) within 0.005
     assert _rmse(real.canvas, executed) <= 0.005
@@ -153,4 +159,6 @@ def test_a_program_of_todays_kind_fails_on_linuxcnc(job, tmp_path, monkeypatch, 
     v = s.speed_mm_s()
     switches = np.flatnonzero(np.diff(s.spindle.astype(np.int8)) != 0) + 1
     assert len(switches) >= 4 and all(v[k - 2:k + 3].min() < 1.0 for k in switches[1:-1])
+    print(f"\ntoday's kind on LinuxCNC: {real.time_s:.3f} s against the motion's {executed_s:.3f} s; RMSE vs motion "
+          f"{_rmse(real.canvas, executed):.5f}; {len(switches)} switches, each a stop")
     assert _rmse(real.canvas, executed) > 0.005
