@@ -116,8 +116,11 @@ def main() -> None:
             for fitted in (False, True):
                 rows.append((target, "fitted" if fitted else "today's", figures(job, target, fitted, cache)))
         rep = cache["report"]
+        ex_q = quality(cache["executed"][0], cache["target"])
         print(f"\n## {job} (cell {rep.get('cell', {}).get('name', '?')}, executed motion "
-              f"{rows[0][2]['executed_s']:,.0f} s, plan RMSE {rep['quality']['rmse']:.4f})\n")
+              f"{rows[0][2]['executed_s']:,.0f} s; against the target: plan RMSE {rep['quality']['rmse']:.4f}, "
+              f"over-painted {100 * rep['quality']['overpaint_fraction']:.2f} %; executed motion RMSE {ex_q.rmse:.4f}, "
+              f"over-painted {100 * ex_q.overpaint_fraction:.2f} %)\n")
         print("| target | program | moves | shortest move | distinct speeds | spray switches | time on the model "
               "(vs motion) | RMSE vs plan, ideal / modelled | RMSE vs motion, ideal / modelled | RMSE vs target "
               "| over-painted | predicted stops | skipped | fit, simulate |")

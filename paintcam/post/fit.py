@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..motion import Controller, time_moves
-from .program import MoveL, Program
+from .program import Dwell, MoveJ, MoveL, Program
 
 __all__ = ["FitSettings", "fit_to_controller"]
 
@@ -53,14 +53,14 @@ def _rows(program: Program, start: tuple[float, float, float]):
     """The program's moves and dwells as controller rows (paintcam.verify's Readback layout)."""
     xyz, speed, blend, dwell, is_dwell, index = [start], [0.0], [0.0], [0.0], [False], [-1]
     for k, ins in enumerate(program.instructions):
-        if ins.op in ("MoveL", "MoveJ"):
+        if isinstance(ins, MoveL | MoveJ):
             xyz.append(ins.xyz_mm)
             speed.append(ins.speed_mm_s)
             blend.append(ins.blend_mm)
             dwell.append(0.0)
             is_dwell.append(False)
             index.append(k)
-        elif ins.op == "Dwell":
+        elif isinstance(ins, Dwell):
             xyz.append(xyz[-1])
             speed.append(0.0)
             blend.append(0.0)
@@ -96,7 +96,7 @@ def _merge_run(run: list[MoveL], start: np.ndarray, too_short, chord_mm: float, 
     smaller), while the chord allows."""
     pts = [start] + [np.asarray(m.xyz_mm, float) for m in run]
     # each merged move: [first point index, last point index, time, stuck]
-    moves = [[k, k + 1, m.time_s, id(m) in stuck] for k, m in enumerate(run)]
+    moves: list[list] = [[k, k + 1, m.time_s, id(m) in stuck] for k, m in enumerate(run)]
 
     def length(m) -> float:
         return float(np.linalg.norm(pts[m[1]] - pts[m[0]]))
@@ -164,15 +164,15 @@ def _merge(program: Program, c: Controller, cell, s: FitSettings, stuck: set[int
                 flush()
             out.append(ins)
             continue
-        if ins.op == "MoveL" and run and ins.kind == run[-1].kind:
+        if isinstance(ins, MoveL) and run and ins.kind == run[-1].kind:
             run.append(ins)
-        elif ins.op == "MoveL":
+        elif isinstance(ins, MoveL):
             flush()
             run, run_start = [ins], position
         else:
             flush()
             out.append(ins)
-        if ins.op in ("MoveL", "MoveJ"):
+        if isinstance(ins, MoveL | MoveJ):
             position = np.asarray(ins.xyz_mm, float)
     flush()
     return out, merged
@@ -211,6 +211,7 @@ def _loop(program: Program, instructions: list, controller: Controller, cell, se
             break
         # damped: a move's speed also moves its neighbours' joins
         v = np.where(straight, np.clip(v * (1.0 + rel) ** settings.gain, settings.min_speed_mm_s, hi), v)
+    assert best is not None   # the loop runs at least once
     _, v, tm, rel = best
     return index, v, tm, history, rel, length, straight
 

@@ -205,7 +205,8 @@ def _simulate_controller(rb: Readback, strokes: list[Stroke], shape: tuple[int, 
     if rapid.any():
         speed[rapid] = machine_speed(cell, u[rapid])
     accel = cell.limits.along(np.where(length[:, None] > 0, u, np.array([[1.0, 0.0, 0.0]])))[1]
-    tm = time_moves(c, rb.xyz_mm, speed, rb.blend_mm, rb.dwell_s, rb.is_dwell, accel, rb.hold)
+    blend = rb.blend_mm if rb.blend_mm is not None else np.full(len(speed), np.nan)
+    tm = time_moves(c, rb.xyz_mm, speed, blend, rb.dwell_s, rb.is_dwell, accel, rb.hold)
     total = tm.total_s
     on_t, off_t = _switch_times(rb.spray[tm.rows], tm.t_start_s, c.io_quantum_s, on_delay, off_delay)
     paint_on = _paint_on_function(on_t, off_t, total, off_delay)
