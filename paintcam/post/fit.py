@@ -14,7 +14,8 @@ time along the path:
 2. **Speeds.** The controller model times the program; every straight move's speed is scaled by its
    modelled time over its planned time (to the power ``gain``), and again, ``iterations`` times (the
    motion loop does the same through Ruckig); the best round is kept. Speeds stay within
-   [``min_speed_mm_s``, ``max_speed_mm_s``] and the machine's limit along the move.
+   [``min_speed_mm_s``, ``max_speed_mm_s``] and the machine's limit along the move, and no move is
+   programmed shorter than the controller's shortest move (nor, with 5 % margin, too short to blend).
 3. **Stuck moves.** A move still more than ``stuck_error`` off its time (the plan changes speed from move
    to move faster than the controller, which joins moves at the slower one's speed, follows) merges into a
    neighbour as in 1, and 2 runs again; ``stuck_rounds`` times at most.
@@ -193,9 +194,10 @@ def _loop(program: Program, instructions: list, controller: Controller, cell, se
                         for k in index])
     straight &= planned > 0
     hi = np.minimum(settings.max_speed_mm_s, v_machine)
-    if controller.stop_below_s > 0:
-        # never so fast that a move becomes too short to blend
-        hi = np.minimum(hi, np.where(length > 0, length / (1.05 * controller.stop_below_s), hi))
+    shortest = max(controller.stop_below_s * 1.05, controller.min_move_s)
+    if shortest > 0:
+        # no move programmed shorter than the controller's shortest (nor, with a margin, too short to blend)
+        hi = np.minimum(hi, np.where(length > 0, length / shortest, hi))
     v = np.where(straight, np.clip(speed, settings.min_speed_mm_s, hi), speed)
     history: list[float] = []
     best = None
