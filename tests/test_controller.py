@@ -182,3 +182,35 @@ def test_join_max_and_kuka_advance_bounds(tmp_path):
 
     golden = Path(__file__).parent / "golden" / "kuka_krl" / "demo_job.src"
     assert load_profile("kuka_krl").controller.lookahead_moves == 5 and "$ADVANCE = 5" in golden.read_text()
+
+
+def test_reachable_speeds_in_closed_form_match_the_two_passes():
+    """The backward and forward passes over the joins, as loops, against motion.controller._reachable."""
+    import math
+
+    from paintcam.motion.controller import _reachable
+
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        n = int(rng.integers(2, 300))
+        moving = rng.random(n) > 0.1
+        moving[0] = False
+        cap = np.where(rng.random(n) < 0.2, 0.0, rng.uniform(0.0, 1000.0, n))
+        cap[~moving] = 0.0
+        cap[:-1][~moving[1:]] = 0.0    # a join before a row that does not move is a stop
+        cap[-1] = 0.0
+        b = np.where(moving, 2 * 5000.0 * rng.uniform(0.0, 5.0, n), 0.0)
+        v = cap.copy()
+        for k in range(n - 2, -1, -1):
+            if moving[k + 1]:
+                v[k] = min(v[k], math.sqrt(v[k + 1] ** 2 + b[k + 1]))
+        v_in = 0.0
+        for k in range(1, n):
+            if not moving[k]:
+                v_in = 0.0
+                continue
+            if not moving[k - 1]:
+                v_in = 0.0
+            v[k] = min(v[k], math.sqrt(v_in * v_in + b[k]))
+            v_in = v[k]
+        assert np.sqrt(_reachable(cap * cap, b)) == pytest.approx(v, rel=1e-9, abs=1e-6)

@@ -182,16 +182,38 @@ def _arc_radius(c: Controller, turn: np.ndarray, blend: np.ndarray, l0: np.ndarr
 
 
 def _skip_points(c: Controller, xyz: np.ndarray, blend: np.ndarray, moving: np.ndarray) -> np.ndarray:
-    """Rows whose point a ``skip`` controller skips: a move shorter than the zones at its two ends."""
+    """Rows whose point a ``skip`` controller skips: a move shorter than the zones at its two ends (of a
+    run of such moves, every other one from the first: a skipped point's zone is gone)."""
     skipped = np.zeros(len(xyz), bool)
     if c.overlap != "skip" or len(xyz) < 3:
         return skipped
     length = np.linalg.norm(np.diff(xyz, axis=0, prepend=xyz[:1]), axis=1)
-    for i in range(1, len(xyz) - 1):
-        if (moving[i] and moving[i + 1] and 0 < blend[i - 1] < np.inf and 0 < blend[i] < np.inf and not skipped[i - 1]
-                and blend[i - 1] + blend[i] > length[i] + 1e-9):
-            skipped[i] = True
-    return skipped
+    i = np.arange(1, len(xyz) - 1)
+    finite = (blend > 0) & np.isfinite(blend)
+    cand = np.zeros(len(xyz), bool)
+    cand[i] = (moving[i] & moving[i + 1] & finite[i - 1] & finite[i]
+               & (blend[i - 1] + blend[i] > length[i] + 1e-9))
+    first = cand & ~np.concatenate([[False], cand[:-1]])
+    run_start = np.maximum.accumulate(np.where(first, np.arange(len(xyz)), 0))
+    return cand & ((np.arange(len(xyz)) - run_start) % 2 == 0)
+
+
+def _reachable(cap2: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared join speeds w within the caps ``cap2`` (squared; w[i] at the end of row i) that every row
+    can reach from its neighbours: w[i] <= w[i + 1] + b[i + 1] (it can brake to the next join) and
+    w[i] <= w[i - 1] + b[i] (it can speed up from the last), ``b`` = 2 a L per row (0 where it does not
+    move, whose joins are capped at 0). Both min-plus recurrences in closed form: a backward and a forward
+    running minimum over cumulative sums."""
+    n = len(cap2)
+    if n == 0:
+        return cap2.copy()
+    e = np.concatenate([b[1:], [0.0]])                   # e[k] = b[k + 1]
+    prefix = np.concatenate([[0.0], np.cumsum(e)[:-1]])   # sum of e[i] for i < k
+    back = np.minimum.accumulate((cap2 + prefix)[::-1])[::-1] - prefix
+    back = np.minimum(back, cap2)
+    total = np.cumsum(b)                                  # sum of b[i] for i <= k
+    fwd = np.minimum.accumulate(back - total) + total
+    return np.maximum(np.minimum(fwd, back), 0.0)
 
 
 def _insert_arcs(c: Controller, xyz, speed, blend, dwell_s, is_dwell, accel, hold, rows, moving, length, u):
@@ -375,19 +397,7 @@ def time_moves(c: Controller, xyz_mm: np.ndarray, speed_mm_s: np.ndarray, blend_
     cap[~moving] = 0.0                           # a dwell or a row that does not move ends standing
     prev_stand = np.concatenate([[True], ~moving[:-1]])
     # backward then forward passes: reachable speeds at every join within each row's acceleration
-    v_join = cap.copy()
-    for k in range(n - 2, -1, -1):
-        if moving[k + 1]:
-            v_join[k] = min(v_join[k], math.sqrt(v_join[k + 1] ** 2 + 2.0 * accel[k + 1] * length[k + 1]))
-    v_in = 0.0
-    for k in range(1, n):
-        if not moving[k]:
-            v_in = 0.0
-            continue
-        if prev_stand[k]:
-            v_in = 0.0
-        v_join[k] = min(v_join[k], math.sqrt(v_in * v_in + 2.0 * accel[k] * length[k]))
-        v_in = v_join[k]
+    v_join = np.sqrt(_reachable(cap * cap, 2.0 * accel * np.where(moving, length, 0.0)))
     v_start = np.where(moving, np.concatenate([[0.0], v_join[:-1]]), 0.0)
     v_start[prev_stand & moving] = 0.0
     v_end = np.where(moving, v_join, 0.0)

@@ -79,28 +79,31 @@ def _accel(cell, xyz: np.ndarray) -> np.ndarray:
     return cell.limits.along(u)[1]
 
 
-def _within_chord(points: list[np.ndarray], a: np.ndarray, b: np.ndarray, chord_mm: float) -> bool:
-    ab = b - a
-    n2 = float(ab @ ab)
+def _within_chord(points: list[tuple[float, ...]], a: tuple[float, ...], b: tuple[float, ...], chord_mm: float) -> bool:
+    """Whether every point lies within ``chord_mm`` of the segment a-b, strictly between its ends."""
+    ab = [bj - aj for aj, bj in zip(a, b)]
+    n2 = sum(x * x for x in ab)
     if n2 <= 0:
         return False
     for p in points:
-        t = float((p - a) @ ab) / n2
-        if not 0.0 < t < 1.0 or np.linalg.norm(a + t * ab - p) > chord_mm:
+        ap = [pj - aj for aj, pj in zip(a, p)]
+        t = sum(x * y for x, y in zip(ap, ab)) / n2
+        if not 0.0 < t < 1.0 or math.dist([t * x for x in ab], ap) > chord_mm:
             return False
     return True
 
 
-def _merge_run(run: list[MoveL], start: np.ndarray, too_short, chord_mm: float, stuck: set[int]) -> list[MoveL]:
+def _merge_run(run: list[MoveL], start: tuple[float, float, float], too_short, chord_mm: float, stuck: set[int]
+               ) -> list[MoveL]:
     """Merge the short moves of one run (consecutive straight moves from ``start``), and those in ``stuck``
     (by ``id``), each into the neighbour whose speed is closer (the paint it moves along the path is the
     smaller), while the chord allows."""
-    pts = [start] + [np.asarray(m.xyz_mm, float) for m in run]
+    pts = [tuple(float(x) for x in start)] + [m.xyz_mm for m in run]
     # each merged move: [first point index, last point index, time, stuck]
     moves: list[list] = [[k, k + 1, m.time_s, id(m) in stuck] for k, m in enumerate(run)]
 
     def length(m) -> float:
-        return float(np.linalg.norm(pts[m[1]] - pts[m[0]]))
+        return math.dist(pts[m[1]], pts[m[0]])
 
     def speed(m) -> float:
         return length(m) / m[2] if m[2] > 0 else math.inf
@@ -126,7 +129,7 @@ def _merge_run(run: list[MoveL], start: np.ndarray, too_short, chord_mm: float, 
     out = []
     for first, last, t, _ in moves:
         end = run[last - 1]
-        out.append(MoveL(end.xyz_mm, float(np.linalg.norm(pts[last] - pts[first])) / t if t > 0 else end.speed_mm_s,
+        out.append(MoveL(end.xyz_mm, math.dist(pts[last], pts[first]) / t if t > 0 else end.speed_mm_s,
                          t, end.blend_mm, end.kind))
     return out
 
@@ -148,8 +151,8 @@ def _merge(program: Program, c: Controller, cell, s: FitSettings, stuck: set[int
     out: list = []
     merged = 0
     run: list[MoveL] = []
-    run_start: np.ndarray | None = None
-    position: np.ndarray | None = None
+    run_start: tuple[float, float, float] | None = None
+    position: tuple[float, float, float] | None = None
 
     def flush() -> None:
         nonlocal merged, run, run_start
@@ -174,7 +177,7 @@ def _merge(program: Program, c: Controller, cell, s: FitSettings, stuck: set[int
             flush()
             out.append(ins)
         if isinstance(ins, MoveL | MoveJ):
-            position = np.asarray(ins.xyz_mm, float)
+            position = ins.xyz_mm
     flush()
     return out, merged
 
