@@ -116,15 +116,19 @@ def programs_table(programs: dict, verified: dict, job_dir: Path) -> None:
 def verify_table(results: dict) -> None:
     from rich.table import Table
 
-    table = Table(title="dry run")
-    for col in ("program", "moves", "time (s)", "vs motion (s)", "RMSE vs target", "vs plan", "vs motion",
-                "largest vs plan (at mm)", "result"):
+    table = Table(title="dry run, on each target's controller model (the ideal model's RMSE vs motion beside)")
+    for col in ("program", "controller", "moves", "time (s)", "vs motion (s)", "RMSE vs target", "vs plan",
+                "vs motion (ideal)", "stops", "largest vs plan (at mm)", "result"):
         table.add_column(col, justify="right")
     for label, r in results.items():
         dev = r["largest_deviation_vs_plan"]
-        table.add_row(label, f"{r['moves']:,}", f"{r['time_s']:,.1f}",
+        ctrl = r.get("controller", {})
+        ideal = r.get("ideal", {}).get("rmse_vs_executed")
+        table.add_row(label, str(ctrl.get("name", "ideal")), f"{r['moves']:,}", f"{r['time_s']:,.1f}",
                       f"{r['time_s'] - r['executed_time_s']:+.1f}" if r["executed_time_s"] else "-",
-                      f"{r['rmse_vs_target']:.4f}", f"{r['rmse_vs_plan']:.4f}", f"{r['rmse_vs_executed']:.5f}",
+                      f"{r['rmse_vs_target']:.4f}", f"{r['rmse_vs_plan']:.4f}",
+                      f"{r['rmse_vs_executed']:.5f}" + (f" ({ideal:.5f})" if ideal is not None else ""),
+                      f"{ctrl.get('predicted_stops', 0):,}",
                       f"{dev['value']:+.3f} ({dev['xy_mm'][0]:.0f}, {dev['xy_mm'][1]:.0f})",
                       "passed" if r["passed"] else "FAILED: " + "; ".join(r["problems"]))
     _console().print(table)
