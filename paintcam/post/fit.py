@@ -117,12 +117,13 @@ def _merge_run(run: list[MoveL], start: tuple[float, float, float], too_short, c
         if m[2] <= 0 or not (m[3] or too_short(length(m), m[2])):
             i += 1
             continue
-        options = [j for j in (i - 1, i + 1) if 0 <= j < len(moves)
-                   and can(moves[min(i, j)], moves[max(i, j)])]
-        if not options:
+        # the neighbour of closer speed first; the chord check (the costly part) only as far as needed
+        v = speed(m)
+        near = sorted((j for j in (i - 1, i + 1) if 0 <= j < len(moves)), key=lambda j: abs(speed(moves[j]) - v))
+        j = next((j for j in near if can(moves[min(i, j)], moves[max(i, j)])), None)
+        if j is None:
             i += 1
             continue
-        j = min(options, key=lambda j: abs(speed(moves[j]) - speed(m)))
         a, b = min(i, j), max(i, j)
         moves[a:b + 1] = [[moves[a][0], moves[b][1], moves[a][2] + moves[b][2], False]]
         i = a   # look at the merged move again
