@@ -8,6 +8,14 @@ saturation level, and whether the flow law and the truncation come out right. Th
 and the worst over the seeds.
 
     python benchmarks/calibration_recovery.py [--seeds 5] [--noise 0.5,1,2,4] [--setting demo]
+
+With ``--grid`` it runs the scan-geometry grid instead (issue 17, `paintcam.calibrate.synth.geometry_grid`:
+px/mm 1-8 crossed with burst windows of +-3 to +-8 sigma, and over those gamma 2.2 or linear, constant peak or
+constant flow, centred or off-centre bursts, 2- or 3-sigma truncation), at realistic noise, and prints per
+campaign and overall the worst sigma and peak-rate errors (over the distances and seeds) and the worst cone
+slope error (the stroke width against distance):
+
+    python benchmarks/calibration_recovery.py --grid [--seeds 1]
 """
 
 from __future__ import annotations
@@ -23,7 +31,7 @@ import numpy as np
 
 from paintcam.calibrate import calibrate
 from paintcam.calibrate.manifest import load_manifest
-from paintcam.calibrate.synth import SETTINGS, write_campaign
+from paintcam.calibrate.synth import SETTINGS, geometry_grid, write_campaign
 
 
 def one(setting, noise: float, seed: int) -> dict[str, float]:
@@ -35,17 +43,55 @@ def one(setting, noise: float, seed: int) -> dict[str, float]:
     peak = [abs(r.peak_rate_per_s[0] / gun.peak_rate_per_s_at(r.entry.distance_mm) - 1) for r in cal.scans]
     ell = [abs(r.ellipticity[0] - gun.ellipticity) for r in cal.scans]
     sat = [abs(v.saturation - gun.saturation) if v.saturation is not None else np.inf for v, _ in cal.videos]
-    return {"sigma": max(sig), "peak": max(peak), "slope": abs(cal.cone.slope / gun.slope - 1),
+    # the peak rate of strokes wider than 6 mm: narrower, a non-adhesion spot (up to 1.2 mm radius, within
+    # 1.5 sigma of the centre) is a large part of the core and the rate scatters more, at any scan geometry
+    wide = [p for p, r in zip(peak, cal.scans) if gun.sigma_mm(r.entry.distance_mm) >= 6.0]
+    return {"sigma": max(sig), "peak": max(peak), "peak_wide": max(wide, default=0.0),
+            "slope": abs(cal.cone.slope / gun.slope - 1),
             "saturation": max(sat) if sat else np.nan, "ellipticity": max(ell),
             "law": float(cal.flow.law == gun.law), "truncation": float(cal.profile.truncation_sigma == gun.truncation_sigma)}
 
 
+def grid(seeds: int) -> None:
+    print(f"# {platform.processor() or platform.machine()}, {platform.python_version()}, scan-geometry grid, "
+          f"realistic noise, {seeds} seed(s); errors are the worst over the distances and seeds")
+    print("| campaign | distances (mm) | sigma (px) | sigma err | peak rate err | cone slope err | flow law right | "
+          "truncation right | s |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    worst: dict[str, tuple[float, str]] = {}
+    for setting in geometry_grid():
+        started = time.perf_counter()
+        rows = [one(setting, 1.0, seed) for seed in range(seeds)]
+        secs = time.perf_counter() - started
+        err = {key: max(r[key] for r in rows) for key in ("sigma", "peak", "peak_wide", "slope")}
+        for key, v in err.items():
+            if v >= worst.get(key, (-1.0, ""))[0]:
+                worst[key] = (v, setting.name)
+        ppm, ds = setting.px_per_mm[0], setting.distances_mm
+        px = f"{setting.gun.sigma_mm(ds[0]) * ppm:.0f}-{setting.gun.sigma_mm(ds[-1]) * ppm:.0f}"
+        law = sum(r["law"] for r in rows)
+        trunc = sum(r["truncation"] for r in rows)
+        print(f"| {setting.name} | {', '.join(f'{d:g}' for d in ds)} | {px} | {100 * err['sigma']:.2f} % | "
+              f"{100 * err['peak']:.2f} % | {100 * err['slope']:.2f} % | {law:.0f}/{seeds} | {trunc:.0f}/{seeds} | "
+              f"{secs:.1f} |", flush=True)
+    print()
+    for key, label in (("sigma", "sigma"), ("peak", "peak rate"), ("peak_wide", "peak rate (sigma >= 6 mm)"),
+                       ("slope", "cone slope")):
+        v, name = worst[key]
+        print(f"worst {label} error: {100 * v:.2f} % ({name})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--seeds", type=int, default=None, help="seeds per row (default 5; 1 with --grid)")
     ap.add_argument("--noise", default="0.5,1,2,4")
     ap.add_argument("--setting", choices=sorted(SETTINGS), default="demo")
+    ap.add_argument("--grid", action="store_true", help="the scan-geometry grid instead of the noise table")
     args = ap.parse_args()
+    if args.grid:
+        grid(args.seeds or 1)
+        return
+    args.seeds = args.seeds or 5
     setting = SETTINGS[args.setting]
     print(f"# {platform.processor() or platform.machine()}, {platform.python_version()}, setting '{args.setting}', "
           f"{args.seeds} seeds")

@@ -10,7 +10,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.optimize import OptimizeWarning, curve_fit
 
-__all__ = ["GaussFit", "barycentre", "find_spots", "fit_gaussian", "gaussian", "majority", "robust_std"]
+__all__ = ["GaussFit", "barycentre", "find_spots", "fit_gaussian", "gaussian", "local_median", "majority",
+           "robust_std"]
 
 
 def robust_std(values: np.ndarray) -> float:
@@ -86,6 +87,28 @@ def fit_gaussian(r: np.ndarray, y: np.ndarray, err: np.ndarray | None, peak0: fl
                     float(errs[2]) if background is None else 0.0, rms)
 
 
+def local_median(image: np.ndarray, size: int) -> np.ndarray:
+    """The median of each ``size`` x ``size`` square (edges repeated), as ``ndimage.median_filter(mode="nearest")``.
+
+    Quantised to 4096 levels of the image's range (a sheet's: about 3e-4, a tenth of its noise or less) for a
+    sliding-histogram median, whose cost grows with ``size`` and not ``size**2``: at 8 px/mm a 6 mm window
+    is 49 px, some 50 times faster.
+    """
+    a = np.asarray(image, dtype=np.float64)
+    lo, hi = (float(a.min()), float(a.max())) if a.size else (0.0, 0.0)
+    if size < 9 or not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
+        return ndimage.median_filter(a, size=size, mode="nearest")
+    from skimage.filters import rank
+
+    scale = 4095.0 / (hi - lo)
+    pad = size // 2
+    q = np.pad(np.round((a - lo) * scale).astype(np.uint16), pad, mode="edge")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "bad performance with 4096 bins": still the fast path
+        med = rank.median(q, footprint=np.ones((size, size), bool))
+    return lo + med[pad:-pad, pad:-pad] / scale
+
+
 def find_spots(intensity: np.ndarray, noise: float, window_px: int) -> np.ndarray:
     """Boolean mask of outlier spots: pixels that stand out from their neighbourhood's median.
 
@@ -94,7 +117,7 @@ def find_spots(intensity: np.ndarray, noise: float, window_px: int) -> np.ndarra
     ``noise`` below it. The mask is grown by one pixel to take their rims.
     """
     k = max(3, window_px | 1)
-    local = ndimage.median_filter(intensity, size=k, mode="nearest")
+    local = local_median(intensity, k)
     resid = intensity - local
     noise = max(noise, 1e-4)
     # paint that did not stick is lighter than the paint around it: a lower bar where there is paint

@@ -2,24 +2,28 @@
 
 Per sheet:
 1. Linearise the gray (gamma or tone curve) and fit the paper white as a smooth quadratic field over the
-   paper (robustly: the bursts are left out), which flattens uneven lighting. Intensity
+   paper (robustly: what is darker than it is left out), which flattens uneven lighting. Intensity
    ``I = 1 - linear / white``; a burst of ``duration_s`` reads ``duration_s * S(r)``.
 2. Mask outlier spots (non-adhesion, dirt): pixels far from their neighbourhood's median.
 3. Find the bursts: connected regions of the lightly smoothed intensity above 15 % of the darkest one.
    A region that touches the sheet's edge, or holds two separate maxima (touching bursts), is skipped
    with a warning.
+4. Fit them (below), then fit the paper white again on the paper alone: every burst's disc out to where
+   its fit takes the paper (``max(edge + sigma, 3.5 sigma)``) and every other painted region grown to
+   about 3.5 sigma are left out. The first white took in the bursts' faint tails and sagged under them
+   where they fill much of the sheet. The bursts are fitted again against the new white.
 
 Per burst:
-4. Barycentre ``O``: the intensity-weighted centroid within 2 sigma of itself (iterated).
-5. Radial profiles ``rho(r, gamma)`` along axes through ``O``, gamma in [0, pi), sampled every half
+5. Barycentre ``O``: the intensity-weighted centroid within 2 sigma of itself (iterated).
+6. Radial profiles ``rho(r, gamma)`` along axes through ``O``, gamma in [0, pi), sampled every half
    pixel, so many axes that at 2.5 sigma their samples lie about a pixel apart (a multiple of 36); the
    mean profile per radius is the outlier-clipped mean over both half-axes of every gamma.
-6. A Gaussian (peak, sigma, background) fitted to the mean profile by least squares, uncertainties from
+7. A Gaussian (peak, sigma, background) fitted to the mean profile by least squares, uncertainties from
    the covariance. The profile's *edge* is where it first sinks below the noise (3 x the profile's scatter
    far out, or 1 % of the peak); the fit uses the points inside the edge and the paper beyond
    ``max(edge + sigma, 3.5 sigma)``, so a hard truncation does not bend it. Suggested truncation: 2 sigma
    if the edge is within 2.5 sigma, else 3.
-7. Anisotropy: a Gaussian per 5-degree sector of axes gives ``sigma(gamma)``; ``1 / sigma^2 = A + B cos 2gamma + C sin 2gamma``
+8. Anisotropy: a Gaussian per 5-degree sector of axes gives ``sigma(gamma)``; ``1 / sigma^2 = A + B cos 2gamma + C sin 2gamma``
    is an ellipse's, whence its major and minor sigma, the ellipticity ``1 - minor / major`` and the major
    axis' angle (degrees counter-clockwise from the sheet's +X, +Y up).
 """
@@ -35,7 +39,7 @@ from scipy import ndimage
 
 from ..base import InputError
 from ..plan import load_gray
-from .fit import GaussFit, barycentre, find_spots, fit_gaussian, majority, robust_std
+from .fit import GaussFit, barycentre, find_spots, fit_gaussian, local_median, majority, robust_std
 from .manifest import ScanEntry
 
 __all__ = ["BurstFit", "ScanResult", "analyse_scan", "load_scan"]
@@ -138,25 +142,46 @@ def load_scan(entry: ScanEntry) -> np.ndarray:
     return load_gray(entry.path)
 
 
-def _paper_white(lin: np.ndarray, step: int) -> tuple[np.ndarray, float]:
-    """A quadratic fitted to the paper (iteratively leaving out what is darker): (field, residual std)."""
+def _paper_white(lin: np.ndarray, step: int, paint: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """A quadratic fitted to the paper (iteratively leaving out what is darker): (field, residual std).
+
+    ``paint`` (bool, the sheet's shape) marks what is known not to be paper: it is left out from the start.
+    """
     h, w = lin.shape
     rows, cols = np.mgrid[0:h:step, 0:w:step]
     y, x = rows.ravel() / h - 0.5, cols.ravel() / w - 0.5
     basis = np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=1)
     v = lin[::step, ::step].ravel()
-    keep = np.ones(v.size, bool)
+    paper = np.ones(v.size, bool) if paint is None else ~paint[::step, ::step].ravel()
+    keep = paper.copy()
     scale = robust_std(v)
     for _ in range(6):
         coef, *_ = np.linalg.lstsq(basis[keep], v[keep], rcond=None)
         resid = v - basis @ coef
         scale = max(robust_std(resid[keep]), 1e-6)
-        keep = resid > -3.0 * scale  # the paint is darker; never drop the bright side
+        keep = paper & (resid > -3.0 * scale)  # the paint is darker; never drop the bright side
         keep &= resid < 5.0 * scale
     ry, rx = np.mgrid[0:h, 0:w]
     y, x = ry / h - 0.5, rx / w - 0.5
     white = coef[0] + coef[1] * x + coef[2] * y + coef[3] * x * x + coef[4] * x * y + coef[5] * y * y
     return white, scale
+
+
+def _paint_mask(shape: tuple[int, int], fits: list[BurstFit], regions: np.ndarray, reach_px: np.ndarray,
+                ppm: float) -> np.ndarray:
+    """Where there is paint: a disc around each fitted burst out to the radius its fit takes as paper
+    (``max(edge + sigma, 3.5 sigma)``), and every other painted region grown by ``reach_px`` (per label)."""
+    h, w = shape
+    rows, cols = np.mgrid[0:h, 0:w]
+    paint = np.zeros(shape, bool)
+    for b in fits:
+        cx, cy = b.centre_mm[0] * ppm - 0.5, h - b.centre_mm[1] * ppm - 0.5
+        r = max(b.edge_mm + b.fit.sigma, 3.5 * b.fit.sigma) * ppm
+        paint |= (cols - cx) ** 2 + (rows - cy) ** 2 <= r * r
+    if regions.any():
+        dist, (ir, ic) = ndimage.distance_transform_edt(regions == 0, return_indices=True)
+        paint |= dist <= reach_px[regions[ir, ic]]
+    return paint
 
 
 def _two_maxima(smooth: np.ndarray, region: np.ndarray, min_px: float) -> bool:
@@ -307,6 +332,37 @@ def _fit_burst(intensity: np.ndarray, region: np.ndarray, others: np.ndarray, sp
                     np.degrees(gammas), axis_sig, major, minor, ell, ell_err, angle, edge, n_spots)
 
 
+def _lighting_warning(where: str, lighting: float, given: bool) -> list[str]:
+    if lighting <= 0.05:
+        return []
+    varies = f"{where}: uneven lighting: the paper's white varies {100 * lighting:.0f} % across the sheet"
+    if given:
+        return [varies + " and paper_white is given, so it is not flattened; remove paper_white to flatten it"]
+    return [varies + "; flattened with a quadratic fit to the paper"]
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    """A painted region to fit: its mask, the other bursts' (masked while fitting), a first sigma (px)."""
+
+    region: np.ndarray
+    others: np.ndarray
+    sigma0_px: float
+    at: str
+
+
+def _fit_all(intensity: np.ndarray, candidates: list[_Candidate], spots: np.ndarray, noise: float, ppm: float,
+             where: str) -> tuple[list[BurstFit], list[str]]:
+    fits, warn = [], []
+    for c in candidates:
+        fit = _fit_burst(intensity, c.region, c.others, spots, c.sigma0_px, noise, ppm)
+        if fit is None:
+            warn.append(f"{where}: {c.at}: the Gaussian fit did not converge; skipped")
+        else:
+            fits.append(fit)
+    return fits, warn
+
+
 def analyse_scan(gray: np.ndarray, entry: ScanEntry) -> ScanResult:
     """Fit every burst on one scanned sheet. ``gray``: (rows, cols) in [0, 1], row 0 = top.
 
@@ -318,46 +374,42 @@ def analyse_scan(gray: np.ndarray, entry: ScanEntry) -> ScanResult:
     warn: list[str] = []
     lin = entry.tone.linear(gray)
     h, w = lin.shape
-    field_white, lin_noise = _paper_white(lin, max(1, round(min(h, w) / 200)))
+    step = max(1, round(min(h, w) / 200))
+    field_white, lin_noise = _paper_white(lin, step)
     median_white = float(np.median(field_white))
     if median_white <= 0.02:
         raise InputError(f"{where}: no paper white to measure against (the sheet is black)")
-    lighting = float((field_white.max() - field_white.min()) / median_white)
+    white: np.ndarray | float = field_white
     if entry.paper_white is not None:
-        white: np.ndarray | float = float(entry.tone.linear(np.array(entry.paper_white)))
-        if lighting > 0.05:
-            warn.append(f"{where}: uneven lighting: the paper's white varies {100 * lighting:.0f} % across the "
-                        "sheet and paper_white is given, so it is not flattened; remove paper_white to flatten it")
-    else:
-        white = field_white
-        if lighting > 0.05:
-            warn.append(f"{where}: uneven lighting: the paper's white varies {100 * lighting:.0f} % across the "
-                        "sheet; flattened with a quadratic fit to the paper")
+        white = float(entry.tone.linear(np.array(entry.paper_white)))
     intensity = 1.0 - lin / white
     noise = lin_noise / median_white
     window = max(7, round(6.0 * ppm) | 1)  # twice the largest spot (3 mm) that a median sees through
     spots = find_spots(intensity, noise, window)
-    clean = np.where(spots, ndimage.median_filter(intensity, size=window), intensity)
+    clean = np.where(spots, local_median(intensity, window), intensity)
     smooth = ndimage.gaussian_filter(clean, max(1.0, 0.5 * ppm))
-    smooth_noise = robust_std(smooth - ndimage.median_filter(smooth, size=window)) or noise
+    smooth_noise = robust_std(smooth - local_median(smooth, window)) or noise
     top = float(smooth.max())
     if top < max(8.0 * smooth_noise, 0.02):
         raise InputError(f"{where}: no burst found: the darkest spot is only {top:.3f} above the paper "
                          f"(noise {noise:.3f}); is the sheet blank?")
     threshold = 0.15 * top
-    labels, _ = ndimage.label(smooth > threshold)
+    labels, n_labels = ndimage.label(smooth > threshold)
     min_area = max(20.0, math.pi * (2.0 * ppm) ** 2)
     objects = ndimage.find_objects(labels)
-    regions = [(k + 1, sl) for k, sl in enumerate(objects) if np.count_nonzero(labels[sl] == k + 1) >= min_area]
+    index = np.arange(1, n_labels + 1)
+    areas = ndimage.sum_labels(np.ones_like(labels), labels, index)
+    peaks = ndimage.maximum(smooth, labels, index)
+    # a first sigma per region: its area at 15 % of the top, for a Gaussian of its peak
+    sigma0s = np.sqrt(areas / math.pi) / np.sqrt(2.0 * np.log(np.maximum(peaks / threshold, 1.5)))
+    regions = [(k + 1, sl) for k, sl in enumerate(objects) if areas[k] >= min_area]
     if not regions:
         raise InputError(f"{where}: no burst found (only specks darker than the paper)")
     all_bursts = np.isin(labels, [k for k, _ in regions])
-    fits: list[BurstFit] = []
+    candidates: list[_Candidate] = []
     for k, sl in regions:
         region = labels == k
-        area = np.count_nonzero(region)
-        peak_here = float(smooth[region].max())
-        sigma0 = math.sqrt(area / math.pi) / math.sqrt(2.0 * math.log(max(peak_here / threshold, 1.5)))
+        area, peak_here, sigma0 = areas[k - 1], float(peaks[k - 1]), float(sigma0s[k - 1])
         y0, x0 = sl[0].start, sl[1].start
         at = f"burst at ({(x0 + sl[1].stop) / 2 / ppm:.0f}, {(h - (y0 + sl[0].stop) / 2) / ppm:.0f}) mm"
         if y0 == 0 or x0 == 0 or sl[0].stop == h or sl[1].stop == w:
@@ -373,11 +425,27 @@ def analyse_scan(gray: np.ndarray, entry: ScanEntry) -> ScanResult:
             raise InputError(f"{where}: {at} is saturated (the deposit is no longer linear in time: {clipped} px "
                              "black or at intensity >= 0.97); spray a shorter duration_s")
         others = ndimage.binary_dilation(all_bursts & ~region, iterations=max(1, round(sigma0)))
-        fit = _fit_burst(intensity, region, others, spots, sigma0, noise, ppm)
-        if fit is None:
-            warn.append(f"{where}: {at}: the Gaussian fit did not converge; skipped")
-            continue
-        fits.append(fit)
+        candidates.append(_Candidate(region, others, sigma0, at))
+    fits, failed = _fit_all(intensity, candidates, spots, noise, ppm, where)
+    if entry.paper_white is None and fits:
+        # Again with the paper white fitted to the paper alone. The first fit left out only what lay 3 residual
+        # sigmas below it, so it took in the bursts' faint tails, and where the bursts fill much of the sheet
+        # the quadratic sagged under them: sigma came out up to 6 % low on sheets only +-3 sigma wide.
+        reach = np.concatenate([[0.0], 1.5 * sigma0s + 2.0])  # a region at 15 % grown to about 3.5 sigma
+        paint = _paint_mask(lin.shape, fits, labels, reach, ppm)
+        if np.count_nonzero(~paint[::step, ::step]) >= 60:
+            field_white, lin_noise = _paper_white(lin, step, paint)
+            median_white = float(np.median(field_white))
+            white = field_white
+            intensity = 1.0 - lin / white
+            noise = lin_noise / median_white
+            fits, failed = _fit_all(intensity, candidates, spots, noise, ppm, where)
+        else:
+            warn.append(f"{where}: hardly any bare paper around the bursts to measure its white against; the "
+                        "fits may be biased: leave at least 1.5 sigma of paper around each burst's paint")
+    warn += failed
+    lighting = float((field_white.max() - field_white.min()) / median_white)
+    warn[:0] = _lighting_warning(where, lighting, entry.paper_white is not None)
     if not fits:
         raise InputError(f"{where}: no usable burst: " + "; ".join(m.split(": ", 1)[1] for m in warn[-3:]))
     n_spots = sum(b.spots for b in fits)

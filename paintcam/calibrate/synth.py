@@ -24,8 +24,8 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["SETTINGS", "Conditions", "Gun", "Regulator", "Setting", "camera", "render_scan", "render_video",
-           "write_campaign"]
+__all__ = ["SETTINGS", "Conditions", "Gun", "Regulator", "Setting", "camera", "geometry_grid", "render_scan",
+           "render_video", "write_campaign"]
 
 
 @dataclass(frozen=True)
@@ -227,6 +227,9 @@ class Setting:
     flow_distance_mm: float = 100.0
     flow_px_per_mm: float = 1.0
     regulator: Regulator = field(default_factory=Regulator)
+    extent_sigma: float | None = None       # each burst's window reaches this many (major) sigma from its centre;
+                                            # None: truncation + 2.5
+    offset_sigma: tuple[float, float] = (0.0, 0.0)  # burst centres off their window's centre (+X right, +Y up)
 
     def duration_s(self, d: float, command: float = 1.0) -> float:
         """The burst's length (s, in steps of 0.05 s) that gives about ``peak_intensity`` at ``d`` and ``command``."""
@@ -245,12 +248,47 @@ SETTINGS = {
 }
 
 
+# the scan geometries of the grid (issue 17): px/mm, each with distances that give sigma 8-60 px and at least
+# 4.8 mm (the demo's: fewer pixels, or a narrower stroke against the 6 mm spot window, are other limits), and
+# each burst's window half-width in sigma
+GRID_PX_PER_MM = {1.0: (80.0, 140.0, 200.0), 2.0: (40.0, 100.0, 160.0), 4.0: (40.0, 70.0, 100.0),
+                  8.0: (40.0, 55.0, 70.0)}
+GRID_EXTENT_SIGMA = (3.0, 4.5, 6.0, 8.0)
+GRID_OFFSET_SIGMA = (0.6, -0.4)
+
+
+def geometry_grid() -> list[Setting]:
+    """Campaigns of the demo gun (no video) over the scan geometries: every px/mm with every window
+    (``extent_sigma`` 3-8), and four two-way choices laid over those 16 as an orthogonal array, each choice
+    taken in half the campaigns at each px/mm and each window: gamma 2.2 or a linear scanner, constant peak
+    or constant flow, bursts centred or ``GRID_OFFSET_SIGMA`` off their window's centre, 2- or 3-sigma
+    truncation (a 3-sigma burst in a +-3 sigma window paints to the sheet's edge).
+    Names read ``ppm4-ext4.5-g1-flow-off-t3``."""
+    demo = SETTINGS["demo"]
+    out = []
+    for i, (ppm, distances) in enumerate(GRID_PX_PER_MM.items()):
+        for j, extent in enumerate(GRID_EXTENT_SIGMA):
+            linear, flow = (i ^ j) & 1, ((i ^ j) >> 1) & 1
+            off, trunc3 = (i ^ (j >> 1)) & 1, ((i >> 1) ^ j) & 1
+            gun = replace(demo.gun, law="constant_flow" if flow else "constant_peak",
+                          truncation_sigma=3.0 if trunc3 else 2.0)
+            name = (f"ppm{ppm:g}-ext{extent:g}-g{1.0 if linear else 2.2:g}-{'flow' if flow else 'peak'}-"
+                    f"{'off' if off else 'mid'}-t{gun.truncation_sigma:g}")
+            out.append(replace(demo, name=name, gun=gun, cond=replace(demo.cond, gamma=1.0 if linear else 2.2),
+                               distances_mm=distances, px_per_mm=(ppm,) * len(distances), video_distances_mm=(),
+                               extent_sigma=extent, offset_sigma=GRID_OFFSET_SIGMA if off else (0.0, 0.0)))
+    return out
+
+
 def scan_layout(setting: Setting, d: float, ppm: float) -> tuple[tuple[int, int], list[tuple[float, float]]]:
-    """Sheet shape (rows, cols) and burst centres (col, row) in a row, each in its own window."""
+    """Sheet shape (rows, cols) and burst centres (col, row) in a row, each in its own window of
+    ``2 extent_sigma`` (major) sigma square, shifted by ``offset_sigma`` from the window's centre."""
     a, _ = setting.gun.axes_mm(d)
-    half = math.ceil((setting.gun.truncation_sigma + 2.5) * a * ppm)
+    extent = setting.extent_sigma if setting.extent_sigma is not None else setting.gun.truncation_sigma + 2.5
+    half = math.ceil(extent * a * ppm)
+    ox, oy = (o * a * ppm for o in setting.offset_sigma)
     shape = (2 * half, 2 * half * setting.bursts)
-    centres = [((2 * k + 1) * half + 0.37 * k - 0.2, half + 0.3) for k in range(setting.bursts)]
+    centres = [((2 * k + 1) * half + 0.37 * k - 0.2 + ox, half + 0.3 - oy) for k in range(setting.bursts)]
     return shape, centres
 
 
