@@ -6,13 +6,15 @@ Every user mistake ends in one line, ``paintcam: error: ...``, and a non-zero ex
 
 from __future__ import annotations
 
+import json
+import os
 import sys
 from pathlib import Path
 
 import click
 
 from . import __version__, summaries
-from .base import PaintcamError
+from .base import InputError, PaintcamError
 from .job import DEFAULT_OVERLAP_MM
 from .motion import MotionSettings
 from .plan import MODULATIONS, SOLVERS, STRATEGIES, PlanSettings
@@ -29,6 +31,56 @@ def _parse_strokes(text: str, option: str = "--strokes-mm") -> tuple[float, ...]
     if not values:
         raise click.BadParameter("give at least one diameter (mm)", param_hint=f"'{option}'")
     return values
+
+
+class _OutPath(click.Path):
+    """A folder to write. An empty value is refused: ``Path("")`` would be the current folder."""
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, str) and not value.strip():
+            self.fail("the path is empty; give the folder to write", param, ctx)
+        return super().convert(value, param, ctx)
+
+
+_FORCE = click.option("--force", is_flag=True,
+                      help="Write into the output folder although it holds files that are not a paintcam job's "
+                           "(they are left as they are; paintcam's own files in it are replaced).")
+
+
+def _is_paintcam_job(folder: Path) -> bool:
+    """Empty, or holding the report.json of a paintcam job (its canvas, layers and paint time)."""
+    if not any(folder.iterdir()):
+        return True
+    try:
+        report = json.loads((folder / "report.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return (isinstance(report, dict) and isinstance(report.get("canvas"), dict)
+            and isinstance(report.get("layers"), list) and "paint_time_s" in report)
+
+
+def _check_out_dir(out_dir: Path, force: bool = False, contents: bool = True) -> None:
+    """Refuse, before any work, an output folder that cannot be written; with ``contents`` (unless ``force``)
+    also one that holds anything but a paintcam job."""
+    where = f"output '{out_dir}'"
+    if out_dir.is_symlink() and not out_dir.exists():
+        raise InputError(f"{where}: is a link to nothing")
+    if out_dir.exists():
+        if not out_dir.is_dir():
+            raise InputError(f"{where}: exists and is not a folder")
+        if not os.access(out_dir, os.W_OK | os.X_OK):
+            raise InputError(f"{where}: the folder is not writable")
+        if contents and not force and not _is_paintcam_job(out_dir):
+            names = sorted(p.name for p in out_dir.iterdir())
+            shown = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+            raise InputError(f"{where}: holds files that are not a paintcam job's ({shown}); give a new or empty "
+                             "folder or a previous job's, or add --force to write into it")
+        return
+    parent = next(p for p in out_dir.absolute().parents if p.exists())
+    if not parent.is_dir():
+        raise InputError(f"{where}: cannot be created: '{parent}' is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{where}: cannot be created: '{parent}' is not writable")
 
 
 class _Bar:
@@ -73,8 +125,9 @@ def cli() -> None:
 
 
 _PLAN_OPTIONS = [
-    click.option("-o", "--out", "out_dir", required=True, type=click.Path(path_type=Path),
-                  help="Job folder to write (created if missing; files in it are replaced)."),
+    click.option("-o", "--out", "out_dir", required=True, type=_OutPath(path_type=Path),
+                  help="Job folder to write: new, empty, or a previous job's (its files are replaced); "
+                       "another folder only with --force."),
     click.option("--width-mm", type=float, default=None,
                   help="Canvas width in mm; the height follows the picture's aspect ratio. "
                        "[default: 1 mm per image pixel]"),
@@ -216,8 +269,9 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
 @click.argument("image", type=click.Path(path_type=Path, dir_okay=True))
 @_plan_options
 @_NO_MOTION
+@_FORCE
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
-def plan_cmd(image: Path, out_dir: Path, quiet: bool, **options) -> None:
+def plan_cmd(image: Path, out_dir: Path, quiet: bool, force: bool, **options) -> None:
     """Plan IMAGE (PNG, JPEG or TIFF; 8/16-bit; gray, RGB or RGBA on white) into layered tool-paths.
 
     Writes to the job folder: report.json (paint time in s, quality, per-layer figures), plan.npz (paths
@@ -233,8 +287,10 @@ def plan_cmd(image: Path, out_dir: Path, quiet: bool, **options) -> None:
     """
     from .job import plan_job
 
+    _check_out_dir(out_dir, force)
     with _Bar("planning", quiet) as bar:
         report = plan_job(image, out_dir, progress=bar, **_plan_arguments(**options))
+    _cell_warning(report)
     if not quiet:
         (summaries.wall_summary if "stations" in report else summaries.plan_summary)(report, out_dir)
 
@@ -291,10 +347,16 @@ def post_cmd(job_dir: Path, targets: tuple[str, ...], post_dir: Path | None, nam
         summaries.programs_table(out, {}, job_dir)
 
 
+def _cell_warning(report: dict) -> None:
+    """The cell check's warning (some points out of reach) at once, on stderr, even with -q."""
+    if (report.get("cell") or {}).get("warning"):
+        _say(f"paintcam: warning: {report['cell']['warning']}")
+
+
 def _warn(programs: dict, prefix: str = "") -> None:
     """Every target's warnings, each once (the cell's are the same for every target)."""
     for w in dict.fromkeys(w for p in programs.values() for w in p.get("warnings", [])):
-        click.echo(f"paintcam: warning: {prefix}{w}", err=True)
+        _say(f"paintcam: warning: {prefix}{w}")
 
 
 def _station_warnings(per_station: dict) -> None:
@@ -331,7 +393,7 @@ def verify_cmd(programs: tuple[Path, ...], job_dir: Path, quiet: bool) -> None:
         summaries.verify_table(results)
     failed = [k for k, r in results.items() if not r["passed"]]
     for k in failed:
-        click.echo(f"paintcam: verify failed: {k}: {'; '.join(results[k]['problems'])}", err=True)
+        _say(f"paintcam: verify failed: {k}: {'; '.join(results[k]['problems'])}")
     if failed:
         raise click.exceptions.Exit(1)
 
@@ -343,6 +405,7 @@ def _run(image: Path, out_dir: Path, targets: list[str], post_dir: Path | None, 
     kwargs = _plan_arguments(**options)
     with _Bar("plan", quiet) as bar:
         report = plan_job(image, out_dir, progress=bar, **kwargs)
+    _cell_warning(report)
     if "stations" in report:
         _run_stations(report, out_dir, targets, post_dir, name, quiet, accept_findings)
         return
@@ -356,7 +419,7 @@ def _run(image: Path, out_dir: Path, targets: list[str], post_dir: Path | None, 
         summaries.run_summary(report, programs, verified, out_dir)
     failed = [k for k, r in verified.items() if not r["passed"]]
     for k in failed:
-        click.echo(f"paintcam: verify failed: {k}: {'; '.join(verified[k]['problems'])}", err=True)
+        _say(f"paintcam: verify failed: {k}: {'; '.join(verified[k]['problems'])}")
     if failed:
         raise click.exceptions.Exit(1)
 
@@ -375,7 +438,7 @@ def _run_stations(report: dict, out_dir: Path, targets: list[str], post_dir: Pat
         summaries.run_wall_summary(report, programs, verified, out_dir)
     failed = [(st, t) for st, res in verified.items() for t, r in res.items() if not r["passed"]]
     for st, t in failed:
-        click.echo(f"paintcam: verify failed: station {st} {t}: {'; '.join(verified[st][t]['problems'])}", err=True)
+        _say(f"paintcam: verify failed: station {st} {t}: {'; '.join(verified[st][t]['problems'])}")
     if failed:
         raise click.exceptions.Exit(1)
 
@@ -389,29 +452,33 @@ def _run_stations(report: dict, out_dir: Path, targets: list[str], post_dir: Pat
 @click.option("--name", default=None, help="The program's name in the robot code [default: the job folder's name].")
 @click.option("--accept-findings", is_flag=True,
               help="Write the programs although the cell check found points the robot cannot reach.")
+@_FORCE
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
 def run_cmd(image: Path, out_dir: Path, targets: tuple[str, ...], post_dir: Path | None, name: str | None,
-            accept_findings: bool, quiet: bool, **options) -> None:
+            accept_findings: bool, quiet: bool, force: bool, **options) -> None:
     """The whole job on IMAGE: plan, motion and cell checks, programs for every target, and their dry run.
 
     Takes every option of paintcam plan (units: mm, s, mm/s). Ends with one summary: paint and execution
     time, quality, the cell's findings, and per target the files and the dry run's result. Exits 1 if a
     dry run fails.
     """
+    _check_out_dir(out_dir, force)
     _run(image, out_dir, _split_targets(targets), post_dir, name, quiet, options, accept_findings)
 
 
 @cli.command("demo")
-@click.option("-o", "--out", "out_dir", default=Path("job"), show_default=True, type=click.Path(path_type=Path),
-              help="Job folder to write.")
+@click.option("-o", "--out", "out_dir", default=Path("job"), show_default=True, type=_OutPath(path_type=Path),
+              help="Job folder to write: new, empty, or a previous job's; another folder only with --force.")
 @click.option("-t", "--targets", "targets", multiple=True, default=("all",), show_default=True, help=_TARGET_HELP)
+@_FORCE
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
-def demo_cmd(out_dir: Path, targets: tuple[str, ...], quiet: bool) -> None:
+def demo_cmd(out_dir: Path, targets: tuple[str, ...], quiet: bool, force: bool) -> None:
     """paintcam run on the bundled sample: the paper's experiment (samples/cameraman.png on an 800 x 800 mm
     canvas, strokes 81/27/9 mm, 1000 mm/s, the raster baseline for comparison) on the default gantry,
     with programs for every target and their dry run."""
     from .base import data_dir
 
+    _check_out_dir(out_dir, force)
     image = data_dir("samples") / "cameraman.png"
     options = {name: param.default for name, param in _defaults().items()}
     options.update(width_mm=800.0, compare_raster=True)
@@ -429,7 +496,7 @@ def _defaults() -> dict:
 
 @cli.command("calibrate")
 @click.argument("manifest", type=click.Path(path_type=Path, dir_okay=False))
-@click.option("-o", "--out", "out_dir", required=True, type=click.Path(path_type=Path),
+@click.option("-o", "--out", "out_dir", required=True, type=_OutPath(path_type=Path),
               help="Folder to write: new, empty, or one a previous calibration wrote (it is replaced whole).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary (warnings still show).")
 def calibrate_cmd(manifest: Path, out_dir: Path, quiet: bool) -> None:
@@ -447,12 +514,19 @@ def calibrate_cmd(manifest: Path, out_dir: Path, quiet: bool) -> None:
     """
     from .calibrate import calibrate_job
 
+    _check_out_dir(out_dir, contents=False)  # what it may hold: calibrate_job's rule (it replaces the folder)
     with _Bar("calibrating", quiet) as bar:
         report = calibrate_job(manifest, out_dir, progress=bar)
     for msg in report["warnings"]:
-        click.echo(f"paintcam: warning: {msg}", err=True)
+        _say(f"paintcam: warning: {msg}")
     if not quiet:
         summaries.calibration_summary(report, out_dir)
+
+
+def _say(line: str) -> None:
+    """One line on stderr: control characters in it (a user's string may hold a newline) written as escapes."""
+    click.echo("".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode("ascii") for ch in line),
+               err=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -466,19 +540,19 @@ def main(argv: list[str] | None = None) -> int:
         click.echo(exc.ctx.get_help() if exc.ctx else "paintcam --help")
         return 0
     except click.Abort:
-        click.echo("paintcam: interrupted", err=True)
+        _say("paintcam: interrupted")
         return 130
     except click.ClickException as exc:
-        click.echo(f"paintcam: error: {exc.format_message()}", err=True)
+        _say(f"paintcam: error: {exc.format_message()}")
         return 2
     except PaintcamError as exc:
-        click.echo(f"paintcam: error: {exc}", err=True)
+        _say(f"paintcam: error: {exc}")
         return exc.exit_code
     except MemoryError:
-        click.echo("paintcam: error: out of memory; lower --width-mm or --px-per-mm", err=True)
+        _say("paintcam: error: out of memory; lower --width-mm or --px-per-mm")
         return 3
     except OSError as exc:
-        click.echo(f"paintcam: error: {exc.filename or ''}: {exc.strerror or exc}", err=True)
+        _say(f"paintcam: error: {exc.filename or ''}: {exc.strerror or exc}")
         return 4
 
 

@@ -6,13 +6,42 @@
   ``postprocessors/``, ``samples/``) are, in a source checkout or an installed wheel.
 - :mod:`~paintcam.base.files`: atomic writes (temp file in the same folder, fsync, rename): a reader sees
   the old file or the new one, never half of one. Every file paintcam writes goes through them.
+- :mod:`~paintcam.base.images`: the one checked decoder of the user's pictures (header size against the
+  decoder's limits and the memory, EXIF orientation, no NaN or infinite pixels): :func:`read_image`.
+- :mod:`~paintcam.base.checks`: checks of values read from TOML files (finite, typed, sized, in range), each
+  failure one line naming the file and the key.
 """
 
 from __future__ import annotations
 
+from .checks import check_number, check_numbers, check_table, check_text, check_unknown
 from .errors import InputError, PaintcamError, ProfileError, ResourceError
-from .files import atomic_write_bytes, replace_folder, write_figure, write_json, write_npz, write_png
+from .files import (
+    atomic_write_bytes,
+    die_with_parent,
+    replace_folder,
+    sweep_temporaries,
+    temp_folder_for,
+    write_figure,
+    write_folder,
+    write_json,
+    write_npz,
+    write_png,
+)
+from .images import (
+    ORIENTATIONS,
+    ImageHeader,
+    Picture,
+    available_memory_bytes,
+    check_image_file,
+    decode_image,
+    image_header,
+    read_image,
+)
 from .resources import data_dir
 
-__all__ = ["InputError", "PaintcamError", "ProfileError", "ResourceError", "atomic_write_bytes", "data_dir",
-           "replace_folder", "write_figure", "write_json", "write_npz", "write_png"]
+__all__ = ["ORIENTATIONS", "ImageHeader", "InputError", "PaintcamError", "Picture", "ProfileError", "ResourceError",
+           "atomic_write_bytes", "available_memory_bytes", "check_image_file", "check_number", "check_numbers",
+           "check_table", "check_text", "check_unknown", "data_dir", "decode_image", "die_with_parent",
+           "image_header", "read_image", "replace_folder", "sweep_temporaries", "temp_folder_for", "write_figure",
+           "write_folder", "write_json", "write_npz", "write_png"]

@@ -8,6 +8,7 @@ command leaves no partial output.
 from __future__ import annotations
 
 import math
+import os
 import resource
 import time
 from collections.abc import Callable
@@ -73,6 +74,8 @@ def finish_job(result: Plan, target: Target, cell: Any, motion: MotionOptions,
     if motion.enabled and cell is not None:
         executed = _execute(result, cell, motion, progress)
         report["execution"], report["cell"] = executed.figures, executed.cell_report
+        if executed.cell_report.get("warning"):
+            report["messages"].append(executed.cell_report["warning"])
     return FinishedJob(result, target.intensity, canvases, report, executed, time.perf_counter() - t0)
 
 
@@ -237,7 +240,11 @@ def _write_plan_folder(out: Path, result: Plan, target: np.ndarray, canvases: li
     try:
         import multiprocessing
 
-        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
+        from ..base import die_with_parent
+
+        # a killed command's drawer must not write on into the folder the next command writes
+        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"), initializer=die_with_parent,
+                                   initargs=(os.getpid(),))
         paths_job = pool.submit(_paths_pictures, out, result, target, canvases)
     except (OSError, ValueError):
         paths_job = None

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..base import read_image
 from ..plan import (
     AutoSettings,
     PlanSettings,
@@ -69,11 +70,12 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
     if stations is not None:
         validate_stations(stations, settings, auto)
     _check_output_dir(out)
-    gray = load_gray(image)
+    picture = read_image(image)  # checked: size before decoding, finite pixels, EXIF orientation
+    gray = load_gray(picture)
     target = make_target(gray, float(gray.shape[1]) if width_mm is None else width_mm, px_per_mm)
     if stations is not None:
         return plan_wall(out, target, profile, settings, stations, the_cell, motion, compare_raster,
-                         {"image": str(image)}, progress, started)
+                         {"image": str(image), "image_orientation": picture.orientation_report()}, progress, started)
     share = 0.6 if compare_raster and settings.strategy != "raster" else 0.85
 
     def part(lo: float, hi: float, prefix: str = "") -> Progress | None:
@@ -81,7 +83,7 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
             return None
         return lambda what, f: progress(f"{prefix}{what}", lo + (hi - lo) * f)
 
-    extra: dict[str, Any] = {"image": str(image)}
+    extra: dict[str, Any] = {"image": str(image), "image_orientation": picture.orientation_report()}
     messages = list(cell_notes)
     if auto is not None:
         choice = choose_schedule(target, profile, settings, auto, progress=part(0.0, 0.85, "auto: "))

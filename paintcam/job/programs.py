@@ -72,17 +72,16 @@ def _targets(targets: list[str], post_dir: str | Path | None) -> list[str]:
     return list(dict.fromkeys(out))
 
 
-BLOCKING = ("unreachable", "joint_limit", "envelope", "travel")
-
-
 def _check_findings(report: dict[str, Any], job: Path, accept: bool) -> list[str]:
     """The cell checks' findings: points the machine cannot reach, or only past a joint limit or outside
     its envelope or travel, stop the post unless ``accept``; singularity and joint-speed findings are
     returned as warnings."""
+    from ..motion import BLOCKING_FINDINGS
+
     counts = (report.get("cell") or {}).get("counts", {})
-    blocking = {k: n for k, n in counts.items() if k in BLOCKING and n}
+    blocking = {k: n for k, n in counts.items() if k in BLOCKING_FINDINGS and n}
     warn = [f"{n} point(s) with finding '{k}' (report.json cell.findings)" for k, n in counts.items()
-            if n and k not in BLOCKING]
+            if n and k not in BLOCKING_FINDINGS]
     if blocking and not accept:
         what = ", ".join(f"{n} {k}" for k, n in blocking.items())
         first = next((f for f in report["cell"].get("findings", []) if f["kind"] in blocking), None)
@@ -140,17 +139,43 @@ def _render(job: Path, targets: list[str], post_dir: str | Path | None, name: st
         else:
             program, fit = fit_to_controller(program, profile.controller, cell, fit_settings(profile))
         em = emit(program, target, cell, post_dir, job_name)
+        _reads_back(profile, em)
         em.meta["fit"] = fit
         emitted.append((target, program, em))
     return report, emitted, warnings
 
 
+def _reads_back(profile, em) -> None:
+    """A profile of the user's own (``--post-dir``: its ``[options]`` and templates write code): what it
+    renders must read back with paintcam's reader of its language, or nothing is written. The shipped
+    profiles' programs are read back by the test suite."""
+    import tempfile
+
+    from ..base import data_dir
+    from ..verify import read_program
+
+    shipped = data_dir("postprocessors").resolve()
+    if Path(profile.source).resolve().is_relative_to(shipped):
+        return
+    with tempfile.TemporaryDirectory(prefix="paintcam-readback-") as d:
+        for name, text in em.files.items():
+            (Path(d) / name).write_text(text, encoding="ascii")
+        try:
+            read_program([Path(d) / em.main], profile["target.language"])
+        except InputError as exc:
+            reason = str(exc).replace(d + "/", "")
+            raise InputError(f"target {profile.name} ({profile.source}): its program does not read back ({reason}); "
+                             "the profile's [options] and templates must write the code paintcam emits "
+                             "(postprocessors/README.md)") from None
+
+
 def _write_rendered(job: Path, report: dict[str, Any], emitted: list, warnings: list[str]) -> dict[str, Any]:
-    from ..post import write_programs
+    from ..base import write_folder
 
     out: dict[str, Any] = {}
     for target, program, em in emitted:
-        files = write_programs(job / "programs" / target, em)
+        # what post.write_programs writes, through base.files (one rename swaps the folder; umask modes)
+        files = write_folder(job / "programs" / target, {n: t.encode("ascii") for n, t in em.files.items()})
         out[target] = {"folder": str(Path("programs") / target), "main": em.main, "files": [f.name for f in files],
                        "parts": em.parts,
                        "moves": len(program.moves),

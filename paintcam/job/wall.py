@@ -18,7 +18,6 @@ import itertools
 import json
 import math
 import shutil
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ..base import InputError, replace_folder, write_figure, write_json, write_png
+from ..base import InputError, replace_folder, temp_folder_for, write_figure, write_json, write_png
 from ..plan import AutoSettings, PlanSettings, SprayProfile, Target, plan, plan_stations, reference_raster, stitch
 from .folder import _baseline, _peak_rss_mb, finish_job, write_job
 
@@ -143,7 +142,7 @@ def plan_wall(out: Path, target: Target, profile: SprayProfile, settings: PlanSe
     if progress:
         progress("writing the job folder", 0.95)
     out.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".stations.", suffix=".tmp", dir=out))
+    tmp = temp_folder_for(out / "stations")
     try:
         written = [write_job(tmp / f"{k + 1:02d}", job) for k, job in enumerate(finished)]
         replace_folder(tmp, out / "stations")

@@ -27,6 +27,7 @@ loop), ``cell`` (the cell file and the checks). This stage imports only :mod:`pa
 from __future__ import annotations
 
 from .cell import (
+    BLOCKING_FINDINGS,
     REACH_CODES,
     Cell,
     Finding,
@@ -68,6 +69,7 @@ from .trajectory import (
 
 __all__ = [
     "KIND_NAMES",
+    "BLOCKING_FINDINGS",
     "REACH_CODES",
     "STOP_REASONS",
     "Cell",

@@ -21,12 +21,15 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..base import InputError
+from ..base import InputError, check_number, check_numbers, check_table, check_text
 from .trajectory import Limits, Motion, validate_limits
 
-__all__ = ["Cell", "Finding", "check_motion", "check_standoffs", "default_gantry", "load_cell", "reach_figure", "reach_map"]
+__all__ = ["BLOCKING_FINDINGS", "Cell", "Finding", "check_motion", "check_standoffs", "default_gantry", "load_cell", "reach_figure", "reach_map"]
 
 ROBOTS = ("ur3", "ur5", "ur10")
+# the findings paintcam post refuses without --accept-findings (a point the machine cannot paint as planned);
+# singularities and joint speeds only warn
+BLOCKING_FINDINGS = ("unreachable", "joint_limit", "envelope", "travel")
 
 
 @dataclass(frozen=True)
@@ -82,18 +85,12 @@ def default_gantry() -> Cell:
 # ----------------------------------------------------------------------------------------------------------
 # loading
 
-def _num(where: str, key: str, value: Any, n: int | None = None, positive: bool = False) -> Any:
-    vals = value if isinstance(value, list) else [value]
-    if n is not None and len(vals) != n:
-        raise InputError(f"{where}: '{key}' must hold {n} numbers, not {value!r}")
-    out = []
-    for v in vals:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise InputError(f"{where}: '{key}' must be finite numbers, not {value!r}")
-        if positive and v <= 0:
-            raise InputError(f"{where}: '{key}' must be positive, not {value!r}")
-        out.append(float(v))
-    return tuple(out) if isinstance(value, list) else out[0]
+def _num(where: str, key: str, value: Any, n: int | None = None, positive: bool = False, min_len: int = 1) -> Any:
+    """One finite number (``n`` None) or a list of ``n`` (0: any length from ``min_len``) finite numbers."""
+    out = check_number(value, key, where) if n is None else check_numbers(value, key, where, n or None, min_len=min_len)
+    if positive and min(out if n is not None else (out,)) <= 0:
+        raise InputError(f"{where}: '{key}' must be positive, not {value!r}")
+    return out
 
 
 def _ranges(where: str, key: str, value: Any) -> tuple[tuple[float, float], ...]:
@@ -169,12 +166,18 @@ def load_cell(path: str | Path) -> Cell:
         raise InputError(f"{where}: not valid TOML ({exc})") from None
     unknown = sorted(set(raw) - _KEYS["top"])
     for table, keys in _KEYS.items():
-        if table != "top" and isinstance(raw.get(table), dict):
-            unknown += [f"{table}.{k}" for k in sorted(set(raw[table]) - keys)]
+        if table != "top" and table in raw:
+            unknown += [f"{table}.{k}" for k in sorted(set(check_table(raw[table], table, where)) - keys)]
     if unknown:
         raise InputError(f"{where}: unknown key(s) {', '.join(unknown)}")
-    kind = raw.get("kind", "robot")
-    name = str(raw.get("name", path.stem))
+    kind = check_text(raw.get("kind", "robot"), "kind", where, choices=("robot", "gantry"))
+    name = check_text(raw.get("name", path.stem), "name", where, empty=False)
+    check_text(raw.get("description", ""), "description", where)
+    # a table of the other kind of machine would be ignored: a silent wrong answer
+    other = [t for t in (("robot", "base", "tool", "limits") if kind == "gantry" else ("axes",)) if t in raw]
+    if other:
+        raise InputError(f"{where}: [{other[0]}] is not read for kind = \"{kind}\" (a "
+                         f"{'gantry takes [axes]' if kind == 'gantry' else 'robot takes [robot], [base], [tool], [limits]'})")
     safety = raw.get("safety", {})
     min_standoff = _num(where, "safety.min_standoff_mm", safety.get("min_standoff_mm", 0.0))
     if min_standoff < 0:
@@ -182,7 +185,7 @@ def load_cell(path: str | Path) -> Cell:
     envelope = None
     if "envelope_mm" in safety:
         envelope = _ranges(where, "safety.envelope_mm", safety["envelope_mm"])
-    manip = _num(where, "safety.manipulability_min", safety.get("manipulability_min", 0.01))
+    manip = check_number(safety.get("manipulability_min", 0.01), "safety.manipulability_min", where, low=0.0)
     painting = _painting(where, raw.get("painting", {}))
     if kind == "gantry":
         axes = raw.get("axes")
@@ -202,7 +205,8 @@ def load_cell(path: str | Path) -> Cell:
     robot = raw.get("robot")
     if not isinstance(robot, dict) or "urdf" not in robot:
         raise InputError(f"{where}: no robot: give [robot] urdf = \"example-robot-data:ur10\" or a URDF path")
-    urdf = _urdf_path(where, str(robot["urdf"]), path.parent)
+    urdf = _urdf_path(where, check_text(robot["urdf"], "robot.urdf", where, empty=False), path.parent)
+    tool_frame = check_text(robot.get("tool_frame", "tool0"), "robot.tool_frame", where, empty=False)
     base = raw.get("base", {})
     if "xyz_mm" not in base:
         raise InputError(f"{where}: missing key 'base.xyz_mm' (the robot base in the canvas frame)")
@@ -226,9 +230,9 @@ def load_cell(path: str | Path) -> Cell:
     limits = Limits((values["speed_mm_s"],) * 3, (values["accel_mm_s2"],) * 3, (values["jerk_mm_s3"],) * 3,
                     isotropic=True, centripetal_mm_s2=centripetal)
     qd = robot.get("joint_speed_deg_s")
-    qd_t = _num(where, "robot.joint_speed_deg_s", qd, positive=True) if qd is not None else None
+    qd_t = _num(where, "robot.joint_speed_deg_s", qd, 0, positive=True) if qd is not None else None
     cell = Cell(name, "robot", limits, min_standoff, envelope, urdf=urdf,
-                tool_frame=str(robot.get("tool_frame", "tool0")), base_xyz_mm=base_xyz, base_rpy_deg=rpy,
+                tool_frame=tool_frame, base_xyz_mm=base_xyz, base_rpy_deg=rpy,
                 tcp_mm=tcp, joint_speed_deg_s=qd_t, manipulability_min=manip, source=str(path.resolve()), **painting)
     _Kinematics.of(cell)  # fail now on a URDF pinocchio cannot read or a frame it lacks
     return cell
@@ -466,10 +470,25 @@ def check_motion(cell: Cell, motion: Motion, max_findings: int = 200) -> dict[st
                     ok = False
             reach += ok
             q_prev, t_prev, path_prev = q, t, path
+    fraction = reach / checked if checked else 1.0
     return {"name": cell.name, "kind": cell.kind, "source": cell.source,
-            "reachable_fraction": reach / checked if checked else 1.0, "checked_points": checked,
+            "reachable_fraction": fraction, "checked_points": checked,
             "counts": counts, "findings": [f.as_dict() for f in findings],
-            "findings_listed": len(findings), "findings_total": int(sum(counts.values()))}
+            "findings_listed": len(findings), "findings_total": int(sum(counts.values())),
+            "warning": _reach_warning(cell, fraction, checked, counts)}
+
+
+def _reach_warning(cell: Cell, fraction: float, checked: int, counts: dict[str, int]) -> str | None:
+    """One line when some checked points are not reachable within the limits (None when all are)."""
+    if fraction >= 1.0:
+        return None
+    what = ", ".join(f"{n} {k}" for k, n in counts.items() if n)
+    refused = any(counts[k] for k in BLOCKING_FINDINGS)
+    fix = ("move or widen the gantry's travel (axes.travel_mm) over the canvas" if cell.kind == "gantry" else
+           "move the robot's base (base.xyz_mm) or the canvas")
+    return (f"cell '{cell.name}': only {100 * fraction:.1f} % of the {checked} checked points are reachable "
+            f"(findings: {what}; report.json cell.findings){'; paintcam post will refuse the programs' if refused else ''}: "
+            f"{fix}, or paint a smaller canvas (--width-mm)")
 
 
 def _layer_number(motion: Motion, route) -> int:

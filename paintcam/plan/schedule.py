@@ -38,7 +38,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from multiprocessing import get_context
 
-from ..base import InputError
+from ..base import InputError, die_with_parent
 from .canvas import quality as measure
 from .planner import Plan, PlanSettings, plan, reference_raster, simulate
 from .spray import SprayProfile
@@ -333,7 +333,8 @@ def choose_schedule(target: Target, profile: SprayProfile, settings: PlanSetting
             if progress:
                 progress(f"{len(results)}/{len(jobs)} planned", len(results) / len(jobs))
     else:
-        with ProcessPoolExecutor(workers, mp_context=get_context("fork")) as pool:
+        with ProcessPoolExecutor(workers, mp_context=get_context("fork"), initializer=die_with_parent,
+                                 initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(_plan_one, target, profile, job): i for i, job in enumerate(jobs)}
             for future in as_completed(futures):
                 results[futures[future]] = future.result()

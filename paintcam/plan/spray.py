@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from ..base import ProfileError, data_dir
+from ..base import ProfileError, check_text, data_dir
 
 __all__ = ["FLOW_TABLE_LAWS", "FlowLaw", "SprayProfile", "Stroke", "known_profiles", "load_profile", "stroke_kernel"]
 
@@ -243,7 +243,10 @@ def load_profile(name_or_path: str | Path) -> SprayProfile:
     unknown = sorted(set(flat) - set(_FIELDS) - _OPTIONAL - set(_OPTIONAL_FLOATS) - set(_FLOW_KEYS))
     if unknown:
         raise ProfileError(f"spray profile {path}: unknown key(s) {', '.join(unknown)}; valid: "
-                           f"{', '.join([*_FIELDS, *_OPTIONAL_FLOATS, *_FLOW_KEYS])}")
+                           f"{', '.join([*_FIELDS, *sorted(_OPTIONAL), *_OPTIONAL_FLOATS, *_FLOW_KEYS])}")
+    for key in ("description", "source", "flow.source"):
+        if key in flat:
+            check_text(flat[key], key, f"spray profile {path}", error=ProfileError)
     values: dict[str, Any] = {}
     for key, kind in _FIELDS.items():
         if key not in flat:
@@ -256,6 +259,7 @@ def load_profile(name_or_path: str | Path) -> SprayProfile:
         if isinstance(value, float) and not math.isfinite(value):
             raise ProfileError(f"spray profile {path}: '{key}' must be finite, not {value!r}")
         values[key.split(".")[-1]] = value
+    check_text(values["name"], "name", f"spray profile {path}", empty=False, error=ProfileError)
     for key in _OPTIONAL_FLOATS:
         if key in flat:
             value = flat[key]

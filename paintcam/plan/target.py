@@ -8,14 +8,13 @@ the only place where the image's row order is converted.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ..base import InputError, ResourceError
+from ..base import InputError, Picture, ResourceError, available_memory_bytes, check_image_file, decode_image
 
 __all__ = ["Target", "check_memory", "estimate_memory_bytes", "load_gray", "make_target"]
 
@@ -44,32 +43,38 @@ class Target:
         return self.intensity.shape[0] / self.px_per_mm
 
 
-def load_gray(path: str | Path) -> np.ndarray:
-    """Read PNG, JPEG or TIFF (8 or 16 bit; gray, RGB or RGBA) as float gray in [0, 1], row 0 = top.
+def load_gray(path: str | Path | Picture) -> np.ndarray:
+    """Read PNG, JPEG or TIFF (also BMP, GIF, WebP, PNM; 8 or 16 bit or float; gray, RGB or RGBA) as float
+    gray in [0, 1], row 0 = top, turned as its EXIF orientation says. ``path`` may also be a picture that
+    :func:`paintcam.base.read_image` has read.
 
-    Alpha is composited on white. Raises :class:`InputError` naming the file and what is wrong.
+    Every picture goes through :func:`paintcam.base.decode_image` (size from the header before decoding,
+    no NaN or infinite pixels). Alpha is composited on white. Raises :class:`InputError` naming the file and
+    what is wrong.
     """
-    path = Path(path)
-    if not path.exists():
-        raise InputError(f"image '{path}': no such file")
-    if not path.is_file():
-        raise InputError(f"image '{path}': not a file")
-    if path.stat().st_size == 0:
-        raise InputError(f"image '{path}': the file is empty (0 bytes)")
-    try:
-        with open(path, "rb") as fh:
-            data = np.frombuffer(fh.read(), dtype=np.uint8)
-    except OSError as exc:
-        raise InputError(f"image '{path}': cannot be read ({exc.strerror})") from None
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
-    if img is None or img.size == 0:
-        raise InputError(f"image '{path}': not a readable PNG, JPEG or TIFF image")
+    if isinstance(path, Picture):
+        picture = path
+    else:
+        path = check_image_file(path)
+        try:
+            with open(path, "rb") as fh:
+                data = fh.read()
+        except OSError as exc:
+            raise InputError(f"image '{path}': cannot be read ({exc.strerror})") from None
+        picture = decode_image(data, path)
+    path, img = Path(picture.source), picture.pixels
     if img.dtype == np.uint8:
         values = img.astype(np.float32) / 255.0
     elif img.dtype == np.uint16:
         values = img.astype(np.float32) / 65535.0
     elif img.dtype in (np.float32, np.float64):
-        values = np.clip(np.nan_to_num(img.astype(np.float32)), 0.0, 1.0)
+        values = img.astype(np.float32)  # finite: decode_image refuses NaN and infinity
+        lo, hi = float(values.min()), float(values.max())
+        if lo < -1e-3 or hi > 1.0 + 1e-3:
+            # a float picture in another scale (0-255, or HDR) would be clipped to white or black in silence
+            raise InputError(f"image '{path}': float pixels range {lo:g} to {hi:g}; paintcam reads float "
+                             "pictures as 0 (black) to 1 (white): rescale it, or save it as 8- or 16-bit")
+        values = np.clip(values, 0.0, 1.0)
     else:
         raise InputError(f"image '{path}': pixel type {img.dtype} is not supported (use 8- or 16-bit)")
     if values.ndim == 2:
@@ -101,14 +106,7 @@ def estimate_memory_bytes(height_px: int, width_px: int) -> int:
 
 
 def _available_bytes() -> int:
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    return available_memory_bytes()
 
 
 def check_memory(height_px: int, width_px: int) -> None:

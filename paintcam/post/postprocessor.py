@@ -18,10 +18,7 @@ outside the cell's declared limits. Files are written to a temporary folder and 
 from __future__ import annotations
 
 import math
-import os
 import re
-import shutil
-import tempfile
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ..base import InputError, data_dir
+from ..base import InputError, data_dir, write_folder
 from ..motion import Controller, controller_from_table
 from . import orient
 from .fit import FitSettings
@@ -169,6 +166,8 @@ def _raw(target: str, dirs: list[Path], skip: int = 0) -> tuple[dict, Path, int]
                 return tomllib.loads(f.read_text(encoding="utf-8")), f, i
             except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
                 raise PostError(f"{f}: not valid TOML ({exc})") from None
+            except OSError as exc:
+                raise PostError(f"{f}: cannot be read ({exc})") from None
     raise PostError(f"unknown target '{target}'; known: {', '.join(known_targets(dirs[0] if len(dirs) > 1 else None))}")
 
 
@@ -215,6 +214,8 @@ def load_profile(target: str, post_dir: str | Path | None = None) -> Profile:
                             isinstance(options[ok], float) and isinstance(ov, int)):
                         raise PostError(f"{src}: 'options.{ok}' must be {type(options[ok]).__name__} "
                                         f"(as {declared[ok]} declares it), not {type(ov).__name__} {ov!r}")
+                    if isinstance(ov, float) and not math.isfinite(ov):
+                        raise PostError(f"{src}: 'options.{ok}' must be finite, not {ov!r}")
                     if ok not in options:
                         declared[ok] = src
                     options[ok] = float(ov) if isinstance(options.get(ok), float) else ov
@@ -269,6 +270,31 @@ def _validate(v: dict[str, Any], src: Path) -> None:
         raise bad("names.case", "must be upper, lower or keep")
     if v["names.max_length"] < 8:
         raise bad("names.max_length", "must be at least 8")
+    for key in ("limits.chord_mm", "limits.min_move_time_s", "flow.resolution"):
+        if v[key] < 0:
+            raise bad(key, "must be >= 0")
+    if v["limits.switch_blend_mm"] < 0 and v["limits.switch_blend_mm"] != -1:
+        raise bad("limits.switch_blend_mm", "must be >= 0, or -1 (limits.blend_mm)")
+    if v["limits.min_speed_mm_s"] > v["limits.max_speed_mm_s"]:
+        raise bad("limits.min_speed_mm_s", f"must not exceed limits.max_speed_mm_s ({v['limits.max_speed_mm_s']:g})")
+    if v["flow.scale"] <= 0:
+        raise bad("flow.scale", "must be positive")
+    if not 0 <= v["flow.precision"] <= 9:
+        raise bad("flow.precision", "must be 0 to 9 decimals")
+    for key in ("flow.max_per_move", "comments.max_length"):
+        if v[key] < 0:
+            raise bad(key, "must be >= 0")
+    if not all(isinstance(w, str) for w in v["names.reserved"]):
+        raise bad("names.reserved", "must be a list of strings")
+    for key in ("names.first", "names.chars", "comments.chars"):
+        try:
+            re.compile(f"[{v[key]}]")
+        except re.error:
+            raise bad(key, "must be the inside of a regex character class, such as A-Za-z0-9_") from None
+    try:
+        v["names.part_suffix"].format(1)
+    except (ValueError, IndexError, KeyError):
+        raise bad("names.part_suffix", "must be a Python format of the part's number, such as _{:03d}") from None
     files = v["files.main"]
     if not files or not all(isinstance(f, list) and len(f) == 2 and all(isinstance(s, str) for s in f) for f in files):
         raise PostError(f"{src}: 'files.main' must list [extension, template] pairs, e.g. [['.ngc', 'program.ngc.j2']]")
@@ -670,29 +696,9 @@ def render(program: Program, profile: Profile, cell=None, job_name: str | None =
 
 
 def write_programs(folder: str | Path, emitted: Emitted) -> list[Path]:
-    """Write every file of ``emitted`` into ``folder`` (replaced whole): the files go to a temporary folder
-    beside it, are flushed to disk, and the folder is renamed into place, so ``folder`` holds either the
-    old complete programs or the new complete ones, never a half-written file."""
-    folder = Path(folder)
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
-    try:
-        for name, text in emitted.files.items():
-            with open(tmp / name, "w", encoding="ascii", newline="\n") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-        old = None
-        if folder.exists():
-            old = folder.parent / f".{folder.name}.old.{os.getpid()}"
-            os.replace(folder, old)
-        os.replace(tmp, folder)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return [folder / n for n in emitted.files]
+    """Write every file of ``emitted`` into ``folder`` (replaced whole, :func:`paintcam.base.write_folder`):
+    ``folder`` holds either the old complete programs or the new complete ones, never a half-written file."""
+    return write_folder(folder, {name: text.encode("ascii") for name, text in emitted.files.items()})
 
 
 def advisories(program: Program, profile: Profile) -> list[str]:
