@@ -324,3 +324,23 @@ def test_output_paths_are_checked_before_any_work(tmp_path, capsys, picture, mon
     code, _, err = run(capsys, *args, "-o", locked)
     assert code == 2 and f"output '{locked}': the folder is not writable" in one_line(err)
     assert sorted(os.listdir(tmp_path)) == ["a.txt", "locked", "pic.png"] and os.listdir(locked) == []
+
+
+def test_a_video_larger_than_the_memory_is_refused_by_its_header(tmp_path, monkeypatch):
+    """A video is a pixel bomb of its kind (frames x width x height, held as float32): refused by its
+    header's size before a frame is read, in one line naming the file."""
+    import paintcam.calibrate.video as video
+    from paintcam.base import ResourceError
+    from paintcam.calibrate.manifest import Tone, VideoEntry
+
+    f = tmp_path / "burst.avi"
+    out = cv2.VideoWriter(str(f), cv2.VideoWriter_fourcc(*"MJPG"), 8, (64, 48), False)
+    for k in range(10):
+        out.write(np.full((48, 64), 20 * k, np.uint8))
+    out.release()
+    entry = VideoEntry("burst.avi", f, 100.0, 8.0, 1.0, Tone(), None, ())
+    assert video.read_video(entry).shape == (10, 48, 64)
+    # 10 frames of 64 x 48 float32 = 123 kB: with 200 kB available (half of it the budget) it is refused
+    monkeypatch.setattr(video, "available_memory_bytes", lambda: 200_000)
+    with pytest.raises(ResourceError, match=r"burst.avi': 10 frames of 64 x 48 px need about"):
+        video.read_video(entry)

@@ -227,7 +227,7 @@ def image_header(data: bytes, name: str = "image") -> ImageHeader:
                              "the file does not start like any of them)")
     try:
         return parse(data)
-    except (struct.error, IndexError, ValueError):
+    except (struct.error, IndexError, KeyError, ValueError):   # KeyError: a TIFF without its size tags
         fmt = {_png: "PNG", _jpeg: "JPEG", _tiff: "TIFF", _bmp: "BMP", _gif: "GIF", _webp: "WebP", _pnm: "PNM"}[parse]
         raise InputError(f"{name}: not a readable {fmt} image (its header is cut short or corrupt)") from None
 

@@ -126,6 +126,7 @@ class Manifest:
 
 _FLOW_TOP = ("flow_law", "flow_min_command", "flow_lag_s")
 _TOP = {"name", "description", "scan", "video", "flow", *_FLOW_TOP}
+MAX_PX_PER_MM = 200.0   # 5080 dpi: beyond any flatbed scanner's optical resolution, and a camera's at a sheet
 _SCAN = {"file", "distance_mm", "duration_s", "px_per_mm", "gamma", "tone_curve", "paper_white"}
 _VIDEO = {"file", "distance_mm", "fps", "px_per_mm", "roi", "radii_mm", "gamma", "tone_curve"}
 _FLOW = _SCAN | {"command"}
@@ -149,6 +150,11 @@ class _Where:
             raise self.error(f"'{key}' must be a finite number, not {value!r}")
         if positive and value <= 0:
             raise self.error(f"'{key}' must be positive, not {value!r}")
+        if key == "px_per_mm" and value > MAX_PX_PER_MM:
+            # the fit's windows are millimetres wide: a resolution typed in dpi (or a slip) would ask for
+            # windows of millions of pixels and all the memory there is
+            raise self.error(f"'px_per_mm' is the resolution in pixels per mm (300 dpi = 11.81); "
+                             f"{value!r} is more than {MAX_PX_PER_MM:g} ({MAX_PX_PER_MM * 25.4:,.0f} dpi)")
         return float(value)
 
 

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from ..base import InputError
+from ..base import InputError, ResourceError, available_memory_bytes
 from .fit import barycentre, find_spots, robust_std
 from .manifest import VideoEntry
 
@@ -75,10 +75,24 @@ def read_video(entry: VideoEntry) -> np.ndarray:
     try:
         if not cap.isOpened():
             raise InputError(f"{where}: cannot be read as a video (OpenCV cannot open or decode it)")
+        # the frames are held as float32: a long or large video (a pixel bomb of its kind) is refused by its
+        # header's size, and by what has been read if the header does not say (or lies)
+        budget = 0.5 * available_memory_bytes()
+        w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        n = max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
+        if 4.0 * w * h * n > budget:
+            raise ResourceError(f"{where}: {n:,} frames of {w} x {h} px need about {4.0 * w * h * n / 2**30:,.1f} "
+                                f"GiB, more than half the memory available ({budget / 2**30 * 2:,.1f} GiB); trim "
+                                "the video to the burst, or crop it (the manifest's roi only applies after reading)")
+        held = 0
         while True:
             ok, frame = cap.read()
             if not ok:
                 break
+            held += 4 * frame.shape[0] * frame.shape[1]
+            if held > budget:
+                raise ResourceError(f"{where}: more frames than the memory holds ({held / 2**30:,.1f} GiB after "
+                                    f"{len(frames) + 1:,} frames); trim the video to the burst")
             if frame.ndim == 3:
                 frame = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
             frames.append(frame.astype(np.float32) / (65535.0 if frame.dtype == np.uint16 else 255.0))

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..base import InputError
+from ..base import InputError, ResourceError, available_memory_bytes
 from ..plan import FlowLaw, Layer, Plan, convolve, mm_to_px, splat, stroke_kernel
 
 __all__ = [
@@ -49,6 +49,10 @@ __all__ = [
     "sample",
     "validate_limits",
 ]
+
+# what one trajectory sample costs while it is sampled and deposited (its arrays and their temporaries):
+# the guard that turns an absurd cell (a speed of 1e-9 mm/s) into one line rather than the OOM killer
+SAMPLE_BYTES = 400
 
 # segment kinds (the kind of a move is the kind of the segment that ends at its point)
 PAINT, LINK, APPROACH, RETRACT, TRAVEL = 0, 1, 2, 3, 4
@@ -651,6 +655,12 @@ class Samples:
 def sample(lm: LayerMotion, dt_s: float) -> Samples:
     """Sample ``lm`` every ``dt_s`` seconds, plus the spray's switching instants (so intervals never straddle
     one). ``spray[i]``: the paint is on over the interval from sample i to i + 1."""
+    n = lm.time_s / dt_s + len(lm.spray_on_s.ravel())
+    need = n * SAMPLE_BYTES
+    if not math.isfinite(need) or need > 0.5 * available_memory_bytes():
+        raise ResourceError(f"motion: a layer's trajectory lasts {lm.time_s:,.4g} s, {n:,.4g} samples at "
+                            f"{1000 * dt_s:g} ms, more than the memory holds; check the cell's limits (speed, "
+                            "acceleration, jerk) and --vmax-mm-s, or paint a smaller wall")
     t = np.arange(0.0, lm.time_s, dt_s)
     t = np.unique(np.concatenate([t, [lm.time_s], lm.spray_on_s.ravel()]))
     s, v, a, j = _phase_state(lm, t)
