@@ -92,3 +92,25 @@ def test_a_run_job_and_its_programs_follow_the_umask(tmp_path, picture, mask):
     assert fs == dict.fromkeys(fs, 0o666 & ~mask)
     assert set(ds) == {".", "programs", "programs/gcode", "programs/kuka_krl"}
     assert ds == dict.fromkeys(ds, 0o777 & ~mask)
+
+
+@pytest.mark.parametrize("mask", UMASKS)
+def test_a_calibration_folder_follows_the_umask(tmp_path, umask, mask):
+    """``paintcam calibrate`` on the shipped demo campaign: its folder (a profile for the painters to share)
+    is 0777 and its files 0666, less the umask, when written and when written again over the old one."""
+    import shutil
+
+    from paintcam.cli import main
+
+    campaign = Path(__file__).resolve().parents[1] / "calibration" / "demo"
+    for f in campaign.iterdir():
+        if f.suffix in (".png", ".avi", ".toml"):
+            shutil.copy(f, tmp_path / f.name)
+    umask(mask)
+    for _ in range(2):
+        assert main(["calibrate", str(tmp_path / "manifest.toml"), "-o", str(tmp_path / "fit"), "-q"]) == 0
+    fs, ds = _modes(tmp_path / "fit")
+    assert {"profile.toml", "report.json", "profiles.png", "cone.png"} <= set(fs)
+    assert fs == dict.fromkeys(fs, 0o666 & ~mask)
+    assert ds == {".": 0o777 & ~mask}
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]   # no temporaries left beside it

@@ -10,9 +10,7 @@ which then takes the output folder's place, so a failed run leaves no half-writt
 from __future__ import annotations
 
 import math
-import os
 import shutil
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -21,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ..base import InputError, atomic_write_bytes, write_figure, write_json
+from ..base import InputError, atomic_write_bytes, replace_folder, temp_folder_for, write_figure, write_json
 from ..plan import SprayProfile, load_profile
 from .cone import ConeFit, FlowLawFit, fit_cone, fit_flow_law, make_profile, profile_toml
 from .fit import fit_gaussian, majority
@@ -46,17 +44,6 @@ def _check_output_dir(out: Path) -> None:
         if others:
             raise InputError(f"output '{out}': holds other files ({', '.join(others[:3])}); give a new or empty "
                              "folder, or one that a previous calibration wrote")
-
-
-def _replace_dir(tmp: Path, out: Path) -> None:
-    """Put the finished folder ``tmp`` in place of ``out`` (renames: the old one stays until the new is in)."""
-    if not out.exists():
-        os.replace(tmp, out)
-        return
-    old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-    os.replace(out, old / out.name)
-    os.replace(tmp, out)
-    shutil.rmtree(old, ignore_errors=True)
 
 
 def _expected_rates(profile: SprayProfile, video: VideoResult) -> np.ndarray | None:
@@ -276,7 +263,7 @@ def _write(out: Path, cal: Calibration, report: dict[str, Any], started: float) 
 
     scans, videos, profile = list(cal.scans), cal.videos, cal.profile
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    tmp = temp_folder_for(out)   # modes 0777/0666 less the umask, swept if a kill leaves it
     try:
         description, source, notes = _notes(cal.manifest, scans, videos, cal.cone, cal.flow, cal.regulator)
         text = profile_toml(profile, description, source, notes)
@@ -294,10 +281,7 @@ def _write(out: Path, cal: Calibration, report: dict[str, Any], started: float) 
         report["files"] = sorted(files)
         report["compute_s"] = time.perf_counter() - started
         write_json(tmp / "report.json", _finite(report))
-        os.chmod(tmp, 0o755)
-        for f in tmp.iterdir():
-            os.chmod(f, 0o644)
-        _replace_dir(tmp, out)
+        replace_folder(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
