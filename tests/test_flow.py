@@ -161,18 +161,20 @@ def test_commands_are_sent_the_lag_early_and_the_dry_run_puts_them_back():
     meta = {"law": "linear", "zero_command": 0.05, "min_command": 0.2, "lag_s": 0.05}
     prog = _line_program([(0.0, 0.6), (50.0, 1.0)], meta)
     fitted, _ = fit_flow(prog, Controller(), default_gantry(), fit_settings(load_post("gcode")))
-    paint = next(i for i in fitted.instructions if i.op == "MoveL" and i.kind == "paint")
-    link = next(i for i in fitted.instructions if i.op == "MoveL")
-    # 0.05 s at 100 mm/s: 5 mm early; the command at the paint's start moves 5 mm back into the link
-    assert [round(d, 6) for d, _ in paint.flow] == [45.0]
-    assert [(round(d, 6), c) for d, c in link.flow] == [(0.0, 0.5), (5.0, 0.6)]
+    # 0.05 s at 100 mm/s: 5 mm early; the command at the paint's start moves 5 mm back into the link. G-code
+    # cuts a move at each command (M67 before each G1 piece), and the fit cuts it as the template would
+    d = np.diff(np.array([m.xyz_mm for m in fitted.moves]), axis=0)
+    assert np.allclose(np.linalg.norm(d, axis=1), [5.0, 5.0, 45.0, 55.0, 10.0])
+    at = np.concatenate([[0.0], np.cumsum(np.linalg.norm(d, axis=1))])
+    commands = [(round(float(at[k]), 6), m.flow[0][1]) for k, m in enumerate(fitted.moves[1:]) if m.flow]
+    assert all(len(m.flow) <= 1 and (not m.flow or m.flow[0][0] == 0.0) for m in fitted.moves)
+    # the link's own 0.5 is left out: the valve is closed there, and nothing acts before 0.6
+    assert commands == [(5.0, 0.6), (55.0, 1.0)]
     # the dry run: the regulator follows 0.05 s late, so the rate steps at 50 mm of the paint move
     cell = default_gantry()
     from paintcam.plan import Stroke
 
     stroke = Stroke(1.0, 0.3, 2.0, 30.0)
-    d = np.diff(np.array([m.xyz_mm for m in fitted.moves]), axis=0)
-    assert np.allclose(np.linalg.norm(d, axis=1), [10.0, 100.0, 10.0])
     em = render(fitted, load_post("gcode"), cell, "line")
     import tempfile
     from pathlib import Path
@@ -198,11 +200,19 @@ def test_the_flow_follows_the_controller_where_it_is_slower():
                    meta={"flow": {"law": "linear", "zero_command": 0.05, "min_command": 0.2, "lag_s": 0.0}})
     profile = load_post("gcode")
     fitted, _ = fit_flow(prog, profile.controller, default_gantry(), fit_settings(profile))
-    paint = next(i for i in fitted.instructions if i.op == "MoveL" and i.kind == "paint")
-    (_, c0), (d1, c1) = paint.flow[:2]
-    expect = float(LAW.command(LAW.rate(0.8) * (5.0 / 0.06) / 100.0))
-    assert c0 == pytest.approx(expect, abs=2e-3)
-    assert c1 == pytest.approx(0.8, abs=1e-9) and d1 == pytest.approx(5.0 - 100.0 * 0.0005, abs=1e-6)
+    paint = [i for i in fitted.instructions if i.op == "MoveL" and i.kind == "paint"]
+    # cut at the commands (G-code): the first piece ends where the second command is sent, half a cycle early
+    assert len(paint[0].flow) == 1 and paint[0].flow[0][0] == 0.0
+    d1 = math.dist(paint[0].xyz_mm, (20.0, 20.0, z))
+    assert d1 == pytest.approx(5.0 - 100.0 * 0.0005, abs=1e-6)
+    # the first command acts from t = 0 until the second fires on the 1 ms grid: over that time the TCP,
+    # accelerating, lays 4.95 mm and a bit of the move's paint (rate(0.8) / 100 mm/s per mm): the command is
+    # that paint over that time, the mean speed's share of 0.8's rate
+    t1 = math.ceil((0.02 + (d1 - 1.0) / 100.0) / 0.001 - 1e-9) * 0.001   # 1 mm to reach 100 mm/s in 0.02 s
+    swept = 1.0 + 100.0 * (t1 - 0.02)
+    expect = float(LAW.command(LAW.rate(0.8) * swept / 100.0 / t1))
+    assert paint[0].flow[0][1] == pytest.approx(expect, abs=2e-3)
+    assert paint[1].flow[0][1] == pytest.approx(0.8, abs=2e-3)
 
 
 def test_the_written_command_never_rounds_below_the_least():
@@ -231,3 +241,87 @@ def test_a_small_flow_job_paints_its_plan_on_the_gantry_controller(tmp_path):
     assert v["rmse_vs_executed"] <= 0.003
     text = (out / "programs" / "gcode" / "job.ngc").read_text()
     assert "M67 E0 Q" in text
+
+
+def _readback(fitted, target, cell):
+    import tempfile
+    from pathlib import Path
+
+    em = render(fitted, load_post(target), cell, "line")
+    with tempfile.TemporaryDirectory() as tmp:
+        write_programs(Path(tmp), em)
+        return read_program([Path(tmp) / em.main])
+
+
+def _stepped_line(speeds, piece_mm, flows_per_piece, lag_s=0.05):
+    """A sprayed line along x made of collinear moves ``piece_mm`` long at ``speeds`` (cycled), each with
+    ``flows_per_piece`` commands of changing value; between travel and a link."""
+    z = 30.0
+    # the run-in: 30 mm at the first speed before the valve opens (as the motion's run-ins do)
+    moves, x = [MoveJ((10.0, 20.0, z), 250.0, 0.0, 0.0, "travel"),
+                MoveL((40.0, 20.0, z), float(speeds[0]), 30.0 / speeds[0], 0.2, "link"), SprayOn()], 40.0
+    rng = np.random.default_rng(3)
+    for k, v in enumerate(speeds):
+        fl = tuple((float(d), float(c)) for d, c in zip(np.linspace(0.0, piece_mm, flows_per_piece, endpoint=False),
+                                                        rng.uniform(0.3, 0.9, flows_per_piece)))
+        x += piece_mm
+        moves.append(MoveL((x, 20.0, z), float(v), piece_mm / v, 0.2, "paint", fl))
+    moves += [SprayOff(), MoveL((x + 30.0, 20.0, z), float(speeds[-1]), 30.0 / speeds[-1], 0.0, "link")]
+    return Program("line", (Comment("line"), *moves), (LayerInfo(1, 9.0, z, len(moves), 1.0),), "default-gantry",
+                   meta={"flow": {"law": "linear", "zero_command": 0.05, "min_command": 0.2, "lag_s": lag_s}})
+
+
+@pytest.mark.parametrize("target", ["gcode", "abb_rapid", "kuka_krl", "ur_script"])
+def test_every_target_lays_the_programs_paint_on_its_controller(target):
+    # a line whose speed steps between 150 and 60 mm/s every 6 mm, three commands a piece, after a run-in:
+    # each controller model slows into every 60 mm/s piece within the 150 mm/s one before it (the join at the
+    # slower speed), so the flow it is sent must follow a speed the program does not state. The paint each
+    # target lays on its model must equal, along the line, what the program lays at its programmed speeds
+    # (the ideal run), within 1 % in total and 1.6 % of the peak in RMS along the line (a stroke of sigma 1.5
+    # mm; what is left is the output cycle's, 4-12 ms at 150 mm/s = 0.6-1.8 mm). Before the fit cut G-code's
+    # moves itself and laid each command's paint on the final time law: G-code +6.7 % in total, RMS 4.4 %;
+    # KRL 2.2 %, URScript and RAPID 1.2 %
+    from paintcam.plan import Stroke
+
+    cell = default_gantry()
+    prog = _stepped_line([150.0, 60.0] * 10, 6.0, 3)
+    profile = load_post(target)
+    stroke = Stroke(1.5, 0.3, 3.0, 30.0)
+    flow = FlowModel(LAW, profile["flow.scale"])
+    ideal_prog, _ = fit_flow(prog, Controller(), cell, fit_settings(profile))
+    fitted, fig = fit_flow(prog, profile.controller, cell, fit_settings(profile))
+    ideal = dry_run(_readback(ideal_prog, target, cell), [stroke], (40, 240), 1.0, cell, flow=flow)
+    rb = _readback(fitted, target, cell)
+    sim = dry_run(rb, [stroke], (40, 240), 1.0, cell, controller=profile.controller, flow=flow)
+    assert fig["modelled_time_s"] == pytest.approx(sim.time_s, rel=5e-4)   # the fit timed what is emitted
+    a, b = ideal.canvas[20].astype(float), sim.canvas[20].astype(float)
+    rms = float(np.sqrt(np.mean((b - a) ** 2)) / a.max())
+    print(f"\n{target}: {fig['predicted_stops']} stops, paint {b.sum() / a.sum() - 1:+.2%} of the ideal run's, "
+          f"RMS {rms:.2%} of its peak")
+    assert fig["predicted_stops"] == 0
+    assert b.sum() == pytest.approx(a.sum(), rel=0.01)
+    assert rms <= 0.016
+
+
+def test_a_move_too_short_to_blend_is_slowed_not_merged_at_another_speed():
+    # RAPID's model cannot blend a move shorter than one 4 ms cycle: a 0.3 mm move at 150 mm/s (2 ms)
+    # between moves at 60 mm/s is slowed to 1.05 cycles rather than merged at one speed with them
+    cell = default_gantry()
+    prog = _stepped_line([60.0, 150.0, 60.0], 6.0, 1)
+    moves = list(prog.instructions)
+    k = next(i for i, m in enumerate(moves) if getattr(m, "speed_mm_s", 0) == 150.0)
+    short = moves[k]
+    moves[k] = MoveL((moves[k - 1].xyz_mm[0] + 0.3, 20.0, 30.0), 150.0, 0.3 / 150.0, 0.2, "paint", short.flow)
+    moves[k + 1] = replace_xyz(moves[k + 1], moves[k + 1].xyz_mm[0] - 5.7)
+    prog = Program(prog.name, tuple(moves), prog.layers, prog.cell, meta=prog.meta)
+    profile = load_post("abb_rapid")
+    fitted, fig = fit_flow(prog, profile.controller, cell, fit_settings(profile))
+    paint = [m for m in fitted.instructions if m.op == "MoveL" and m.kind == "paint"]
+    assert [round(m.speed_mm_s, 3) for m in paint] == [60.0, round(0.3 / (1.05 * 0.004), 3), 60.0]
+    assert fig["slowed_moves"] == 1 and fig["predicted_stops"] == 0
+
+
+def replace_xyz(move, x):
+    from dataclasses import replace
+
+    return replace(move, xyz_mm=(x, *move.xyz_mm[1:]))

@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..motion import Controller, FlowLaw, position_at, time_at_distance, time_moves
-from .program import Dwell, MoveJ, MoveL, Program
+from .program import Dwell, MoveJ, MoveL, Program, SprayOff, SprayOn
 
 __all__ = ["FitSettings", "fit_flow", "fit_to_controller"]
 
@@ -51,6 +51,8 @@ class FitSettings:
     flow_per_move: int = 0           # flow mode: most flow commands on one move (0: no limit)
     flow_step: float = 0.01          # flow mode: a command closer than this (of the range) to the one in force is left out
     flow_resolution: float = 0.0     # flow mode: the output's step (of the range)
+    flow_cut_blend_mm: float = -1.0  # flow mode: >= 0 when the target cuts a move at each command (G-code: M67 before a G1 piece): the fit cuts them itself, the pieces blending by this
+    flow_exact: bool = True          # flow mode: each command's value from the paint its interval must lay, on the final program's time law
 
 
 def _rows(program: Program, start: tuple[float, float, float]):
@@ -337,20 +339,30 @@ def fit_flow(program: Program, controller: Controller, cell, settings: FitSettin
              ) -> tuple[Program, dict]:
     """Flow mode: the program made for its controller.
 
-    1. **Merge.** Straight moves of one kind in a row, collinear, with no other instruction between them
-       become one move: at one speed always, at two speeds when one of them is too short for the
-       controller to blend (``time_margin`` x ``stop_below_cycles``: it would stop there; a move that is
-       merely short is capped at its length over the cycle, which the flow then follows); the merged move
-       runs at their mean speed, or slower where a part's commands would need more than full flow at it,
-       the commands of each part scaled to keep its paint per millimetre.
+    1. **Merge.** Straight moves of one kind in a row, collinear, at one speed, with no other instruction
+       between them become one move while it keeps its commands within the target's (two spare), or while
+       it is too short for the look-ahead to stop in (N moves of v² / (2 a N)); commands closer than one
+       output cycle at the move's speed are left out (only the later would act). Moves at two speeds are
+       not merged: one speed for both would slow the faster part below what the flow can follow. A move
+       still shorter than the controller can blend (``time_margin`` x ``stop_below_cycles``: beside a
+       spray switch or a corner) is slowed to last that long instead of stopping the controller. Commands
+       on moves with the valve closed are left out.
     2. **The flow follows the controller.** The controller model times the program; every move's commands
-       are scaled by its modelled mean speed over its programmed one (one timing: the speeds do not
-       change). Where that asks for less than the regulator's least flow, the move over-paints: counted.
+       are scaled by its modelled mean speed over its programmed one. Where that asks for less than the
+       regulator's least flow, the move over-paints: counted.
     3. **Early.** Every command is sent the regulator's lag early on the controller's time law (moved back
        along the path to where the TCP is that much earlier, within the run of straight moves it is in).
     4. **Thin.** A command that changes the one in force by less than ``flow_step`` of the range (at least
        the output's resolution) is left out, and a move keeps at most ``flow_per_move`` (those that change
        the least go first).
+    5. **Cut** (``flow_cut_blend_mm`` >= 0, a target that cuts a move at each command, as G-code's M67
+       before each G1 piece): the moves are cut at their commands here, as the template would, so that the
+       controller model times the pieces the controller will plan (no piece under 1.5 cycles).
+    6. **Exact values** (``flow_exact``): the final program is timed again, and every positive command
+       takes the paint its interval must lay over the time the valve is open in it: it fires where the TCP
+       passes its point (on the output's grid) and acts ``lag_s`` later until the next one acts; the paint
+       is what the program laid on that stretch of path at its own programmed speeds before any of this
+       (:func:`_paint_per_mm`). Steps 2-4 then only place the commands.
 
     Figures: moves merged, commands kept and left out, the controller model's time, predicted stops and
     the moves whose flow the regulator's range could not follow."""
@@ -362,7 +374,13 @@ def fit_flow(program: Program, controller: Controller, cell, settings: FitSettin
     merged = 0
     start: tuple[float, float, float] | None = None      # where the move out[-1] starts
     position: tuple[float, float, float] | None = None   # where out[-1] ends
-    for ins in _explicit(program.instructions):
+    explicit = _explicit(program.instructions)
+    # the paint the program lays along its path (before any change: the truth the commands must keep)
+    paint = _paint_per_mm(explicit, law) if law is not None and settings.flow_exact and not controller.ideal else None
+    gap_s = controller.io_quantum_s if paint is not None else 0.0
+    a_path = float(min(cell.limits.accel_mm_s2)) if controller.accel_mm_s2 <= 0 else controller.accel_mm_s2
+    n_ahead = max(0, controller.lookahead_moves)
+    for ins in explicit:
         if not isinstance(ins, MoveL):
             out.append(ins)
             if isinstance(ins, MoveJ):
@@ -372,22 +390,24 @@ def fit_flow(program: Program, controller: Controller, cell, settings: FitSettin
         same = isinstance(prev, MoveL) and abs(prev.speed_mm_s - ins.speed_mm_s) <= 1e-9 * max(prev.speed_mm_s, 1e-9)
         # at one speed, only while the merged move keeps its commands within the target's (two spare for the
         # commands the lag brings in from the next move)
+        if isinstance(prev, MoveL) and gap_s > 0 and start is not None:
+            # commands closer than one output cycle apart at the move's speed: only the later one would act
+            # (the values are laid again from the paint at the end)
+            ins = replace(ins, flow=_cycle_thin(prev.flow, ins.flow, math.dist(prev.xyz_mm, start),
+                                                gap_s * max(prev.speed_mm_s, ins.speed_mm_s)))
         room = not most or _changes([*prev.flow, *ins.flow], step) <= max(1, most - 2) if isinstance(prev, MoveL) else True
+        # a move too short for the look-ahead to stop in from its speed (v^2 / (2 a N) a move) merges with its
+        # neighbour at the same speed even beyond the commands a move may carry (the fewest-commands rule then
+        # keeps those that change most): detail lost in the flow costs less than the controller slowing down
+        ahead = isinstance(prev, MoveL) and same and n_ahead > 0 and paint is not None and (
+            math.dist(prev.xyz_mm, start) * n_ahead < settings.lookahead_margin * prev.speed_mm_s ** 2 / (2.0 * a_path)
+            if start is not None else False)
         if (isinstance(prev, MoveL) and start is not None and prev.kind == ins.kind and _collinear(start, prev, ins)
-                and ((same and room) or prev.time_s < t_min or ins.time_s < t_min)):
+                and same and (room or ahead)):
             base = math.dist(prev.xyz_mm, start)
-            # their mean speed (their time over their length), but no faster than full flow allows either
-            # part (its commands scale with the speed)
-            length = math.dist(ins.xyz_mm, start)
-            v = length / (prev.time_s + ins.time_s) if prev.time_s + ins.time_s > 0 else ins.speed_mm_s
-            for part in (prev, ins):
-                top = float(law.rate(np.array([c for _, c in part.flow])).max()) if law is not None and part.flow else 0.0
-                if top > 0 and part.speed_mm_s > 0:
-                    v = min(v, part.speed_mm_s / top)
-            total = length / v if v > 0 else prev.time_s + ins.time_s
-            joined = (_rescale(prev.flow, v / prev.speed_mm_s if prev.speed_mm_s > 0 else 1.0, law)
-                      + tuple((base + d, c) for d, c in _rescale(ins.flow, v / ins.speed_mm_s
-                                                               if ins.speed_mm_s > 0 else 1.0, law)))
+            v = prev.speed_mm_s
+            total = math.dist(ins.xyz_mm, start) / v if v > 0 else prev.time_s + ins.time_s
+            joined = prev.flow + tuple((base + d, c) for d, c in ins.flow)
             out[-1] = MoveL(ins.xyz_mm, v, total, ins.blend_mm, ins.kind, joined)
             merged += 1
         else:
@@ -395,6 +415,28 @@ def fit_flow(program: Program, controller: Controller, cell, settings: FitSettin
             start = position
         position = ins.xyz_mm
     figures: dict = {"controller": controller.name, "merged_moves": merged, "flow_step": step}
+    # a move still shorter than the controller can blend (next to a spray switch or a corner, where it cannot
+    # merge) is slowed to last that long: a stop there would pile paint up (its commands keep its paint per mm)
+    slowed = 0
+    if t_min > 0:
+        here = None
+        for k, ins in enumerate(out):
+            if isinstance(ins, MoveL) and here is not None and 0 < ins.time_s < t_min and ins.speed_mm_s > 0:
+                length = math.dist(ins.xyz_mm, here)
+                v = length / t_min
+                out[k] = replace(ins, speed_mm_s=v, time_s=t_min, flow=_rescale(ins.flow, v / ins.speed_mm_s, law))
+                slowed += 1
+            if isinstance(ins, MoveL | MoveJ):
+                here = ins.xyz_mm
+    figures["slowed_moves"] = slowed
+    # a command on a move with the valve closed does nothing (the first sprayed move carries its own, which
+    # the lag brings back into the move before the valve opens)
+    valve = False
+    for k, ins in enumerate(out):
+        if isinstance(ins, SprayOn | SprayOff):
+            valve = isinstance(ins, SprayOn)
+        elif isinstance(ins, MoveL) and ins.flow and not valve:
+            out[k] = replace(ins, flow=())
     fitted = replace(program, instructions=tuple(out))
     moves = [i for i in out if i.op in ("MoveL", "MoveJ")]
     xyz, speed, blend, dwell, is_dwell, index = _rows(fitted, moves[0].xyz_mm if moves else (0.0, 0.0, 0.0))
@@ -467,9 +509,201 @@ def fit_flow(program: Program, controller: Controller, cell, settings: FitSettin
             out[k] = replace(ins, flow=tuple(flows))
             if flows:
                 last = flows[-1][1]
+    if settings.flow_cut_blend_mm >= 0:
+        out = _cut(out, settings.flow_cut_blend_mm, max(1.5 * controller.min_move_s, controller.io_quantum_s))
+    if paint is not None:
+        out, clipped, tm_final = _exact_values(out, law, controller, cell, paint)
+        figures.update({"commands_below_least_flow": clipped, "modelled_time_s": tm_final.total_s,
+                        "predicted_stops": int(sum(tm_final.stops().values()))})
     figures["flow_commands"] = sum(len(i.flow) for i in out if isinstance(i, MoveL))
     figures["flow_commands_left_out"] = dropped
     return replace(program, instructions=tuple(out)), figures
+
+
+def _cycle_thin(before: tuple[tuple[float, float], ...], flows: tuple[tuple[float, float], ...], offset_mm: float,
+                gap_mm: float) -> tuple[tuple[float, float], ...]:
+    """``flows`` (of the move after one ``offset_mm`` long whose commands are ``before``) without the
+    commands closer than ``gap_mm`` to the last one kept, switches to or from 0 and the move's first
+    command excepted when nothing came before."""
+    if not flows or gap_mm <= 0:
+        return flows
+    last_d = before[-1][0] - offset_mm if before else -math.inf
+    last_c = before[-1][1] if before else None
+    out = []
+    for d, c in flows:
+        if last_c is None or d - last_d >= gap_mm or (c == 0.0) != (last_c == 0.0):
+            out.append((d, c))
+            last_d, last_c = d, c
+    return tuple(out)
+
+
+def _spray_rows(out: list, index: np.ndarray) -> np.ndarray:
+    """Whether the valve is open during each controller row (a row's instruction index ``index``)."""
+    state, on = False, np.zeros(len(out), bool)
+    for k, ins in enumerate(out):
+        if isinstance(ins, SprayOn):
+            state = True
+        elif isinstance(ins, SprayOff):
+            state = False
+        on[k] = state
+    return np.where(index >= 0, on[np.maximum(index, 0)], False)
+
+
+def _paint_per_mm(out: list, law: FlowLaw) -> tuple[np.ndarray, np.ndarray]:
+    """The paint the program lays along its path at its own programmed speeds, as (arc length (mm), paint
+    (s of full flow) up to there): every straight move with the valve open lays ``rate(command) / speed``
+    per millimetre between its commands; other moves, dwells and closed-valve moves lay none."""
+    xyz, _, _, _, _, index = _rows(Program("", tuple(out), (), ""), _first_point(out))
+    length = np.linalg.norm(np.diff(xyz, axis=0, prepend=xyz[:1]), axis=1)
+    s0 = np.cumsum(length) - length
+    on = _spray_rows(out, index)
+    knots, commands, speeds = [0.0], [], []   # a stretch ends at each knot: its command (-1: none) and speed
+    for r in range(1, len(index)):
+        ins = out[index[r]]
+        if length[r] <= 0:
+            continue
+        if not (isinstance(ins, MoveL) and on[r] and ins.flow and ins.speed_mm_s > 0):
+            knots.append(s0[r] + length[r])
+            commands.append(-1.0)
+            speeds.append(1.0)
+            continue
+        if ins.flow[0][0] > 1e-9:
+            knots.append(s0[r] + min(ins.flow[0][0], length[r]))
+            commands.append(-1.0)
+            speeds.append(1.0)
+        for j, (d, c) in enumerate(ins.flow):
+            end = ins.flow[j + 1][0] if j + 1 < len(ins.flow) else length[r]
+            knots.append(s0[r] + min(max(end, d), length[r]))
+            commands.append(c)
+            speeds.append(ins.speed_mm_s)
+    ks = np.asarray(knots)
+    if not commands:
+        return ks, np.zeros(1)
+    c = np.asarray(commands)
+    dens = np.where(c > 0, law.rate(np.maximum(c, 0.0)), 0.0) / np.asarray(speeds)
+    return ks, np.concatenate([[0.0], np.cumsum(dens * np.diff(ks))])
+
+
+def _first_point(out: list) -> tuple[float, float, float]:
+    for ins in out:
+        if isinstance(ins, MoveL | MoveJ):
+            return ins.xyz_mm
+    return (0.0, 0.0, 0.0)
+
+
+def _cut(out: list, blend_mm: float, min_piece_s: float) -> list:
+    """Every straight move with commands along it cut into collinear pieces at them, each piece carrying
+    its command from its start (as a target that cuts moves emits them; the pieces between cuts blend by
+    ``blend_mm``, the last ends as the move does). No piece lasts less than ``min_piece_s`` at the move's
+    speed: of two commands closer than that the later one stays; one that close to the move's start goes
+    to it, and one that close to its end to the start of the next straight move (unless that one has a
+    command there: it would override it)."""
+    out = list(out)
+    new, here = [], None
+    for k, ins in enumerate(out):
+        if isinstance(ins, MoveL) and ins.flow and here is not None:
+            a, b = np.asarray(here), np.asarray(ins.xyz_mm)
+            total = float(np.linalg.norm(b - a))
+            gap = min_piece_s * ins.speed_mm_s
+            kept: list[tuple[float, float]] = []
+            for d, c in ins.flow:
+                d = 0.0 if d < gap else d
+                while kept and d - kept[-1][0] < gap and (kept[-1][1] == 0.0) == (c == 0.0):
+                    kept.pop()
+                kept.append((d, c))
+            tail = [f for f in kept if f[0] > total - gap and f[0] > 0]
+            kept = [f for f in kept if not (f[0] > total - gap and f[0] > 0)]
+            if tail:
+                nxt = next((j for j in range(k + 1, len(out)) if isinstance(out[j], MoveL | MoveJ)), None)
+                if nxt is not None and isinstance(out[nxt], MoveL) and not (out[nxt].flow and out[nxt].flow[0][0] <= 1e-9):
+                    out[nxt] = replace(out[nxt], flow=((0.0, tail[-1][1]), *out[nxt].flow))
+                elif nxt is None or not isinstance(out[nxt], MoveL):
+                    kept.append((max(total - gap, 0.0), tail[-1][1]) if kept and kept[-1][0] < total - 2 * gap
+                                else tail[-1])
+            cuts = [d for d, _ in kept if d > 0]
+            starts, ends = [0.0, *cuts], [*cuts, total]
+            vals = [kept[0][1] if kept and kept[0][0] == 0.0 else None] + [c for d, c in kept if d > 0]
+            for j, (d0, d1) in enumerate(zip(starts, ends)):
+                last = j == len(ends) - 1
+                p = ins.xyz_mm if last else tuple((a + (b - a) * (d1 / total)).tolist())
+                fl = () if vals[j] is None else ((0.0, vals[j]),)
+                new.append(MoveL(p, ins.speed_mm_s, (d1 - d0) / ins.speed_mm_s if ins.speed_mm_s > 0 else 0.0,
+                                 ins.blend_mm if last else max(blend_mm, 0.0), ins.kind, fl))
+        else:
+            new.append(ins)
+        if isinstance(ins, MoveL | MoveJ):
+            here = ins.xyz_mm
+    return new
+
+
+def _exact_values(out: list, law: FlowLaw, controller: Controller, cell, paint: tuple[np.ndarray, np.ndarray]
+                  ) -> tuple[list, int, object]:
+    """Every positive command's value from the paint its interval must lay: the command fires when the
+    TCP passes its point on the controller's time law of ``out`` (on the output's cycle grid) and acts
+    ``lag_s`` later until the next command acts; over the path the TCP sweeps in that time it must lay
+    what the program laid there at its programmed speeds (``paint``, :func:`_paint_per_mm`), over the
+    time the valve is open in it. Values outside the regulator's range are clipped (counted). Returns the
+    program, the count and the controller's timing of it."""
+    xyz, speed, blend, dwell, is_dwell, index = _rows(Program("", tuple(out), (), ""), _first_point(out))
+    length = np.linalg.norm(np.diff(xyz, axis=0, prepend=xyz[:1]), axis=1)
+    s0 = np.cumsum(length) - length
+    tm = time_moves(controller, xyz, speed, blend, dwell, is_dwell, _accel(cell, xyz))
+    ev_r, ev_d, ev_k, ev_j, ev_c = [], [], [], [], []
+    for r in range(1, len(index)):
+        ins = out[index[r]]
+        if isinstance(ins, MoveL) and ins.flow:
+            for j, (d, c) in enumerate(ins.flow):
+                ev_r.append(r)
+                ev_d.append(d)
+                ev_k.append(int(index[r]))
+                ev_j.append(j)
+                ev_c.append(c)
+    if not ev_r or len(tm.rows) == 0:
+        return out, 0, tm
+    r = np.asarray(ev_r, np.int64)
+    d = np.asarray(ev_d, np.float64)
+    t = time_at_distance(tm, r, d)
+    t = np.where(np.isfinite(t), t, tm.t_start_s[np.minimum(np.searchsorted(tm.rows, r), len(tm.rows) - 1)])
+    q_s = controller.io_quantum_s
+    if q_s > 0:
+        t = np.ceil(t / q_s - 1e-9) * q_s
+    e = t + law.lag_s
+    order = np.argsort(e, kind="stable")
+    e_sorted = e[order]
+    total = tm.total_s
+    e_next = np.append(e_sorted[1:], max(total, float(e_sorted[-1])) + law.lag_s)
+    # the path swept and the valve's open time, at every effect time
+    times = np.concatenate([e_sorted, e_next[-1:]])
+    pts, tr = position_at(tm, np.clip(times, 0.0, total))
+    prow = tm.rows[tr]
+    sx = s0[prow] + np.clip(np.linalg.norm(pts - xyz[np.maximum(prow - 1, 0)], axis=1), 0.0, length[prow])
+    sx = np.where(times >= total, s0[-1] + length[-1], sx)
+    sx = np.maximum.accumulate(sx)
+    valve = _spray_rows(out, index)[tm.rows].astype(np.float64)
+    open_t = np.concatenate([[0.0], np.cumsum(valve * tm.time_s)])
+    knots_t = np.append(tm.t_start_s, total)
+    o = np.interp(times, knots_t, open_t)
+    laid = np.interp(sx, paint[0], paint[1])
+    d_paint = np.diff(laid)
+    d_open = np.diff(o)
+    c_sorted = np.asarray(ev_c)[order]
+    fixed = (c_sorted > 0) & (d_open > 1e-9)
+    q = np.divide(d_paint, d_open, out=np.zeros_like(d_paint), where=d_open > 1e-9)
+    clipped = int(np.count_nonzero(fixed & (q < law.min_rate - 1e-9)))
+    new_c = np.where(fixed, law.command(np.clip(q, law.min_rate, 1.0)), c_sorted)
+    values = np.empty(len(new_c))
+    values[order] = new_c
+    new = list(out)
+    at = 0
+    while at < len(ev_k):
+        k = ev_k[at]
+        n = 1
+        while at + n < len(ev_k) and ev_k[at + n] == k:
+            n += 1
+        ins = new[k]
+        new[k] = replace(ins, flow=tuple((dd, float(values[at + j])) for j, (dd, _) in enumerate(ins.flow)))
+        at += n
+    return new, clipped, tm
 
 
 def _send_early(out: list, index: np.ndarray, xyz: np.ndarray, length: np.ndarray, when, t0: np.ndarray,

@@ -84,6 +84,8 @@ FIELDS: dict[str, tuple[type, Any, str]] = {
                         "10/4095); commands are rounded to it (0: the precision's)"),
     "flow.precision": (int, 4, "decimals of the written value"),
     "flow.max_per_move": (int, 0, "most flow commands one move may carry (RAPID TriggL: 8 triggers; 0: no limit)"),
+    "flow.cuts_moves": (bool, False, "a command along a move cuts it into pieces the controller plans as moves of "
+                        "their own (G-code: M67 before each G1 piece); the fit cuts them itself and times the pieces"),
     "options": (dict, {}, "the target's own template variables (signal, tool and frame names ...)"),
     "choices": (dict, {}, "the values an option may take, e.g. travel = ['LIN', 'PTP'] (checked on load)"),
 }
@@ -733,7 +735,8 @@ def fit_settings(profile: Profile) -> FitSettings:
     res = profile["flow.resolution"] / profile["flow.scale"] if profile["flow.scale"] > 0 else 0.0
     return FitSettings(chord_mm=profile["limits.chord_mm"], min_speed_mm_s=profile["limits.min_speed_mm_s"],
                        max_speed_mm_s=profile["limits.max_speed_mm_s"], flow_per_move=profile["flow.max_per_move"],
-                       flow_resolution=res)
+                       flow_resolution=res,
+                       flow_cut_blend_mm=profile["limits.blend_mm"] if profile["flow.cuts_moves"] else -1.0)
 
 
 def emit(program: Program, target: str, cell, post_dir: str | Path | None = None,
