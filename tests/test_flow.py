@@ -236,6 +236,8 @@ def test_a_small_flow_job_paints_its_plan_on_the_gantry_controller(tmp_path):
     print(f"\nflow job: executed vs plan {report['execution']['rmse_vs_plan']:.4f}, program on LinuxCNC's model vs "
           f"motion {v['rmse_vs_executed']:.4f}, vs plan {v['rmse_vs_plan']:.4f}")
     assert report["execution"]["modulate"] == "flow"
+    # the default gantry is stiff (a / j = 0.02 s): ramps alone, at half its 5000 mm/s^2
+    assert report["flow_speeds"]["level_steps"] is False and report["flow_speeds"]["accel_mm_s2"] == 2500.0
     assert report["execution"]["rmse_vs_plan"] <= 0.005
     assert v["modulate"] == "flow" and v["passed"]
     assert v["rmse_vs_executed"] <= 0.003
@@ -325,3 +327,11 @@ def replace_xyz(move, x):
     from dataclasses import replace
 
     return replace(move, xyz_mm=(x, *move.xyz_mm[1:]))
+
+
+def test_the_flow_preset_follows_the_cells_stiffness():
+    from paintcam.plan import FLOW_PRESETS, flow_preset
+
+    assert flow_preset(5000.0, 250_000.0) == "ramps"     # the default gantry: a / j = 0.02 s
+    assert flow_preset(2500.0, 25_000.0) == "steps"      # the UR10: 0.1 s, its jerk governs every speed change
+    assert FLOW_PRESETS["steps"]["level_steps"] and not FLOW_PRESETS["ramps"]["level_steps"]

@@ -137,8 +137,13 @@ def _cell_painting(cell, settings: PlanSettings, motion: MotionOptions) -> tuple
         from ..motion import default_gantry
 
         lim = (cell if cell is not None else default_gantry()).limits
-        settings = replace(settings, accel_mm_s2=0.7 * (lim.accel_mm_s2[0] if lim.isotropic else min(lim.accel_mm_s2[:2])),
-                           jerk_mm_s3=0.7 * (lim.jerk_mm_s3[0] if lim.isotropic else min(lim.jerk_mm_s3[:2])))
+        from ..plan import FLOW_PRESETS, flow_preset
+
+        a = lim.accel_mm_s2[0] if lim.isotropic else min(lim.accel_mm_s2[:2])
+        j = lim.jerk_mm_s3[0] if lim.isotropic else min(lim.jerk_mm_s3[:2])
+        settings = replace(settings, **FLOW_PRESETS[flow_preset(a, j)])
+        f = settings.flow_accel_fraction
+        settings = replace(settings, accel_mm_s2=f * a, jerk_mm_s3=f * j)
         speed = None
     if speed is not None and speed < settings.vmax_mm_s:
         notes.append(f"planned at most {speed:g} mm/s, cell '{cell.name}''s painting speed (painting.speed_mm_s), "

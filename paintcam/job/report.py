@@ -69,6 +69,11 @@ def plan_report(plan: Plan, target: np.ndarray, final_canvas: np.ndarray, comput
         "compute_s": compute_s,
         "messages": [],
     }
+    if plan.settings.modulate == "flow":
+        st = plan.settings
+        report["flow_speeds"] = {"level_steps": st.level_steps, "accel_mm_s2": st.accel_mm_s2,
+                                 "jerk_mm_s3": st.jerk_mm_s3, "piece_diameters": st.flow_piece,
+                                 "level_ratio": st.level_ratio, "pass_time_s": sum(la.pass_time_s for la in plan.layers)}
     if plan.is_empty:
         report["messages"].append("nothing to paint: the picture is white (every target intensity below "
                                   "the layers' thresholds); the plan is empty")

@@ -28,7 +28,8 @@ from __future__ import annotations
 from .canvas import TOLERANCE, Quality, convolve, deposit, gather, mm_to_px, quality, splat
 from .lsq import LsqSettings
 from .paths import Toolpath
-from .planner import MODULATIONS, SOLVERS, STRATEGIES, Layer, Plan, PlanSettings, plan, reference_raster, simulate, validate_settings
+from .planner import (FLOW_PRESETS, MODULATIONS, SOLVERS, STRATEGIES, Layer, Plan, PlanSettings, flow_preset, plan,
+                      reference_raster, simulate, validate_settings)
 from .schedule import AutoSettings, Candidate, Choice, choose_schedule, validate_auto
 from .spray import FlowLaw, SprayProfile, Stroke, known_profiles, load_profile, stroke_kernel
 from .stations import Station, plan_stations, split_stations, stitch
@@ -36,10 +37,10 @@ from .target import Target, check_memory, estimate_memory_bytes, load_gray, make
 from .timing import DepositOperator, PaperSolverSettings
 
 __all__ = [
-    "MODULATIONS", "FlowLaw", "SOLVERS", "STRATEGIES", "TOLERANCE", "AutoSettings", "Candidate", "Choice", "DepositOperator", "Layer",
+    "FLOW_PRESETS", "MODULATIONS", "FlowLaw", "SOLVERS", "STRATEGIES", "TOLERANCE", "AutoSettings", "Candidate", "Choice", "DepositOperator", "Layer",
     "LsqSettings", "PaperSolverSettings", "Plan", "PlanSettings", "Quality", "SprayProfile", "Station", "Stroke",
     "Target", "Toolpath", "check_memory", "choose_schedule", "convolve", "deposit", "estimate_memory_bytes",
-    "gather", "known_profiles", "load_gray", "load_profile", "make_target", "mm_to_px", "plan", "plan_stations",
+    "flow_preset", "gather", "known_profiles", "load_gray", "load_profile", "make_target", "mm_to_px", "plan", "plan_stations",
     "quality", "reference_raster", "simulate", "splat", "split_stations", "stitch", "stroke_kernel",
     "validate_auto", "validate_settings",
 ]

@@ -500,7 +500,8 @@ def solve_flow(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nd
                min_rate: float, settings: LsqSettings = LsqSettings(), levels: int = 32, ratio: float = 1.2,
                progress: Callable[[float], None] | None = None, valve_s: tuple[float, float] = (0.0, 0.0),
                rounds: int = 4, piece: float = 0.25, accel_px_s2: float = math.inf,
-               jerk_px_s3: float = math.inf) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], LsqRecord]:
+               jerk_px_s3: float = math.inf, step_rule: bool = True
+               ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], LsqRecord]:
     """Flow mode: per layer the time at every point (s: the half-segments beside it, each at the slower of
     its ends' speeds), the rate fraction there (0: spray off; else within ``[min_rate, 1]``), the point's
     speed (px/s, its stretch's level), and the record.
@@ -516,6 +517,13 @@ def solve_flow(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nd
        price of time on ``e`` (the paint goes to the large strokes wherever that costs no quality).
     5. ``rounds`` times: the levels follow the solve (:func:`adjust_levels`: slower where full flow is not
        enough, faster where the flow allows), and ``e`` is solved again.
+
+    Every point's speed is its level slowed to the level at or below :func:`ramped` (speed changes within
+    ``accel_px_s2``). With ``step_rule``, a sprayed point is also at most one level faster than its
+    neighbour per :func:`step_length` (each level change from rest acceleration to rest, as the motion's
+    windows ran it); without it a ramp may cross several levels at once, and the programs' flow follows the
+    controller's own speed there (:func:`paintcam.post.fit_flow`). The job chooses by the cell
+    (:data:`paintcam.plan.FLOW_PRESETS`).
     """
     s = settings
     record = LsqRecord()
@@ -563,7 +571,7 @@ def solve_flow(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nd
             step = speeds[0] / speeds[1] if len(speeds) > 1 else 2.0
             level = np.ceil(np.log(speeds[0] / np.minimum(v, speeds[0])) / math.log(step) - 1e-9)
             lv = np.clip(np.maximum(level.astype(np.int64), ks[k]), 0, len(speeds) - 1)
-            if math.isfinite(jerk_px_s3) and math.isfinite(accel_px_s2):
+            if step_rule and math.isfinite(jerk_px_s3) and math.isfinite(accel_px_s2):
                 # a sprayed point is at most one level faster than its neighbour per step length (the motion
                 # changes speed inside the faster stretch: within a level, the flow follows it); the step
                 # lengths at the current speeds, twice (the slower speeds shorten them)

@@ -65,9 +65,30 @@ class PlanSettings:
                                     # stretches of a path (a few levels), the dose through the flow command
     flow_levels: int = 32           # flow: the most distinct path speeds per layer, at least level_ratio apart
     level_ratio: float = 1.2
-    accel_mm_s2: float = 3500.0     # flow: the acceleration a speed change along a path may use, mm/s^2 (the
-                                    # job sets it from the cell: 0.7 of its smallest x/y acceleration)
-    jerk_mm_s3: float = 175_000.0   # flow: and the jerk, mm/s^3 (0.7 of the cell's)
+    accel_mm_s2: float = 2500.0     # flow: the acceleration a speed change along a path may use, mm/s^2 (the
+                                    # job sets it from the cell: flow_accel_fraction of its smallest x/y one)
+    jerk_mm_s3: float = 125_000.0   # flow: and the jerk, mm/s^3 (the same fraction of the cell's)
+    level_steps: bool = False       # flow: a sprayed point at most one level faster than its neighbour per
+                                    # step length (each level change from rest acceleration to rest)
+    flow_accel_fraction: float = 0.5  # flow: of the cell's acceleration and jerk, what the plan's ramps use
+    flow_piece: float = 0.05        # flow: the shortest stretch at one speed, in stroke diameters
+                                    # (these three: the job sets them from the cell, FLOW_PRESETS)
+
+
+# Flow mode's speed changes, by how stiff the cell's dynamics are (its acceleration over its jerk, the time a
+# change of acceleration takes). Measured on the paper case and three photographs (docs/benchmarks.md, "Flow
+# mode"): on the default gantry (a / j = 0.02 s) ramps alone (several levels at once, half the acceleration,
+# stretches of 0.05 of a stroke diameter) paint in 7,048 s against 9,103 s with the step rule, the motion 0.0023
+# from the plan; on the UR10 (a / j = 0.1 s) they leave the motion 0.0045-0.0072 from the plan, the step rule
+# (0.7 of the acceleration, quarter-diameter stretches) 0.0008-0.0020.
+FLOW_STIFF_S = 0.05     # a / j below this: ramps; at or above: steps
+FLOW_PRESETS = {"ramps": {"level_steps": False, "flow_accel_fraction": 0.5, "flow_piece": 0.05},
+                "steps": {"level_steps": True, "flow_accel_fraction": 0.7, "flow_piece": 0.25}}
+
+
+def flow_preset(accel_mm_s2: float, jerk_mm_s3: float) -> str:
+    """The :data:`FLOW_PRESETS` entry for a cell of this acceleration and jerk (its x/y ones)."""
+    return "ramps" if jerk_mm_s3 > 0 and accel_mm_s2 / jerk_mm_s3 < FLOW_STIFF_S else "steps"
 
 
 def validate_settings(s: PlanSettings) -> None:
@@ -106,6 +127,10 @@ def validate_settings(s: PlanSettings) -> None:
         raise InputError(f"flow_levels must be a whole number from 1 to 32, not {s.flow_levels!r}")
     positive("accel_mm_s2", s.accel_mm_s2)
     positive("jerk_mm_s3", s.jerk_mm_s3)
+    if not (isinstance(s.flow_accel_fraction, (int, float)) and 0.05 <= s.flow_accel_fraction <= 1.0):
+        raise InputError(f"flow_accel_fraction must be within 0.05-1, not {s.flow_accel_fraction!r}")
+    if not (isinstance(s.flow_piece, (int, float)) and 0.0 <= s.flow_piece <= 4.0):
+        raise InputError(f"flow_piece must be within 0-4 stroke diameters, not {s.flow_piece!r}")
     if not (isinstance(s.level_ratio, (int, float)) and 1.01 <= s.level_ratio <= 4.0):
         raise InputError(f"level_ratio must be within 1.01-4, not {s.level_ratio!r}")
     if (s.max_passes is not None and s.max_passes < 1) or s.max_refinements < 0:
@@ -288,7 +313,8 @@ def _flow_layers(target: Target, strokes: list[Stroke], paths: list[Toolpath], s
     times, rates, speeds, record = solve_flow(target.intensity, [tp.xy for tp in paths], [tp.step_lengths() for tp in paths],
                                       [tp.offsets for tp in paths], strokes, ppm, s.vmax_mm_s * ppm, flow.min_rate,
                                       settings, s.flow_levels, s.level_ratio, progress, valve_s,
-                                      accel_px_s2=s.accel_mm_s2 * ppm, jerk_px_s3=s.jerk_mm_s3 * ppm)
+                                      accel_px_s2=s.accel_mm_s2 * ppm, jerk_px_s3=s.jerk_mm_s3 * ppm,
+                                      step_rule=s.level_steps, piece=s.flow_piece)
     layers = []
     for stroke, tp, tau, q, v, spacing in zip(strokes, paths, times, rates, speeds, spacings):
         keep = np.zeros(len(tp), bool)
