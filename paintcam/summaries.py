@@ -61,6 +61,8 @@ def plan_summary(report: dict, out_dir: Path) -> None:
                       f"{ex['max_speed_mm_s']:,.0f} mm/s, {ex['max_accel_mm_s2']:,.0f} mm/s^2, "
                       f"{ex['max_jerk_mm_s3']:,.0f} mm/s^3 | reachable {100 * cell['reachable_fraction']:.1f} %, "
                       f"{cell['findings_total']} finding(s) | compute {ex['compute_s']:.1f} s")
+        if ex.get("breakdown", {}).get("total"):
+            console.print(f"execution time: {_breakdown_line(ex['breakdown']['total'])}")
     for msg in report["messages"]:
         console.print(f"note: {msg}")
     console.print(f"job folder: {out_dir}")
@@ -153,6 +155,8 @@ def run_summary(report: dict, programs: dict, verified: dict, out_dir: Path) -> 
     if ex:
         table.add_row("execution", f"{ex['time_s']:,.0f} s on {cell.get('name', '?')} (instant: {ex['instant_time_s']:,.0f} s), "
                       f"RMSE vs plan {ex['rmse_vs_plan']:.4f}", "executed.png, motion.npz")
+        if ex.get("breakdown", {}).get("total"):
+            table.add_row("time split", _breakdown_line(ex["breakdown"]["total"]), "report.json execution.breakdown")
     if cell:
         kinds = ", ".join(f"{n} {k}" for k, n in cell.get("counts", {}).items() if n) or "none"
         table.add_row("cell findings", f"{cell.get('findings_total', 0)} ({kinds}); reachable "
@@ -242,3 +246,11 @@ def calibration_summary(report: dict, out_dir: Path) -> None:
         console.print(f"video {v['file']} at {v['distance_mm']:g} mm: saturation {sat}, linear for "
                       f"{v['linear_until_s']:.2f} s{dis}")
     console.print(f"profile: {out_dir / 'profile.toml'} (paintcam plan --spray {out_dir / 'profile.toml'})")
+
+
+def _breakdown_line(t: dict) -> str:
+    """The execution time split (``execution.breakdown.total``) in one line, in seconds."""
+    return (f"spray on {t['spray_on_s']:,.0f} s, along the lines with the spray off {t['lines_spray_off_s']:,.0f} s, "
+            f"links {t['link_s']:,.0f} s, approach and retract {t['approach_s'] + t['retract_s']:,.0f} s, travel "
+            f"{t['travel_s']:,.0f} s; the machine {t['dynamics_s']:+,.0f} s against the plan's "
+            f"{t['plan_lines_s']:,.0f} s along the lines")

@@ -297,3 +297,22 @@ def test_reach_takes_the_best_configuration_not_the_first():
     assert (grid == 0).mean() > 0.8
     away = np.abs(xs - 800.0) > 150.0
     assert (grid[:, away] == 0).all()
+
+
+def test_the_time_breakdown_adds_up_and_names_the_machines_share(rng):
+    # random speeds 20-600 mm/s from point to point: the plan's own time along the lines is its dwells; the
+    # gantry cannot change speed that fast, so the lines take longer, and the split says by how much
+    plan = _plan(rng)
+    ex = execute(plan, M.MotionSettings(loop_iterations=0))
+    b = ex.figures["breakdown"]
+    t = b["total"]
+    parts = t["spray_on_s"] + t["lines_spray_off_s"] + t["link_s"] + t["approach_s"] + t["retract_s"] + t["travel_s"]
+    assert parts == pytest.approx(ex.figures["time_s"], rel=1e-6)
+    assert len(b["layers"]) == 1 and b["layers"][0]["total_s"] == pytest.approx(ex.figures["time_s"])
+    layer = plan.layers[0]
+    assert t["plan_lines_s"] == pytest.approx(float(layer.dwell_s.sum()))
+    along = t["spray_on_s"] + t["lines_spray_off_s"]
+    assert t["dynamics_s"] == pytest.approx(along - t["plan_lines_s"])
+    print(f"\nbreakdown: plan {t['plan_lines_s']:.2f} s along the lines, executed {along:.2f} s "
+          f"(+{t['dynamics_s']:.2f} s), links {t['link_s']:.2f} s")
+    assert t["dynamics_s"] > 0.05 * t["plan_lines_s"]

@@ -217,8 +217,34 @@ def execute(plan: Plan, settings: MotionSettings = MotionSettings(), loop: bool 
         "sample_dt_s": settings.sample_dt_s,
         "moves": {name: int(sum(int(np.sum(lm.kind == k)) for lm in motion.layers)) for k, name in enumerate(KIND_NAMES)},
         "compute_s": time.perf_counter() - started,
+        "breakdown": _breakdown(layers, motion, plan.settings.vmax_mm_s),
     })
     return Execution(motion, canvas, figures)
+
+
+def _breakdown(layers: list, motion: Motion, vmax_mm_s: float) -> dict[str, Any]:
+    """Where the executed time goes, per layer and in total (s): ``spray_on`` (the valve open),
+    ``lines_spray_off`` (along the painting lines with it closed: gaps, valve delays), ``link``, ``approach``,
+    ``retract``, ``travel``; ``plan_lines`` is the plan's own time along its lines (its dwells, and the
+    points it switches off crossed at the plan's speed limit in speed mode) and ``dynamics`` what the
+    machine takes along them beyond that (speed changes it cannot follow as fast, corners)."""
+    from .trajectory import _time_at
+
+    rows = []
+    for la, lm in zip(layers, motion.layers):
+        arrive = _time_at(lm, lm.s_mm)
+        seg = np.maximum(np.diff(arrive) - lm.burst_s[:-1], 0.0)
+        kind = lm.kind[1:]
+        by = {name: float(seg[kind == k].sum()) for k, name in enumerate(KIND_NAMES)}
+        along = by["paint"] + float(lm.burst_s.sum())
+        on = float(np.sum(lm.spray_on_s[:, 1] - lm.spray_on_s[:, 0])) if len(lm.spray_on_s) else 0.0
+        ds = la.paths.step_lengths()
+        plan_lines = la.pass_time_s + (float(ds[la.dwell_s <= 0].sum()) / vmax_mm_s if la.flow is None else 0.0)
+        rows.append({"spray_on_s": on, "lines_spray_off_s": max(along - on, 0.0), "link_s": by["link"],
+                     "approach_s": by["approach"], "retract_s": by["retract"], "travel_s": by["travel"],
+                     "plan_lines_s": plan_lines, "dynamics_s": along - plan_lines, "total_s": lm.time_s})
+    total = {k: float(sum(r[k] for r in rows)) for k in rows[0]} if rows else {}
+    return {"layers": rows, "total": total}
 
 
 def _split(x: np.ndarray, cuts: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
