@@ -679,7 +679,9 @@ def _exact_values(out: list, law: FlowLaw, controller: Controller, cell, paint: 
     sx = s0[prow] + np.clip(np.linalg.norm(pts - xyz[np.maximum(prow - 1, 0)], axis=1), 0.0, length[prow])
     sx = np.where(times >= total, s0[-1] + length[-1], sx)
     sx = np.maximum.accumulate(sx)
-    valve = _spray_rows(out, index)[tm.rows].astype(np.float64)
+    # the valve's open time while moving (a dwell's paint is not in ``paint``: flow mode plans none, and one
+    # must not dilute the commands around it)
+    valve = (_spray_rows(out, index) & ~is_dwell)[tm.rows].astype(np.float64)
     open_t = np.concatenate([[0.0], np.cumsum(valve * tm.time_s)])
     knots_t = np.append(tm.t_start_s, total)
     o = np.interp(times, knots_t, open_t)
