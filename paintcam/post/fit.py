@@ -276,11 +276,16 @@ def fit_to_controller(program: Program, controller: Controller, cell, settings: 
 
 
 
+_COS_COLLINEAR = math.cos(math.radians(0.01))
+
+
 def _collinear(a_start: tuple[float, ...], a: MoveL, b: MoveL) -> bool:
-    pa = np.asarray(a.xyz_mm)
-    da, db = pa - np.asarray(a_start), np.asarray(b.xyz_mm) - pa
-    na, nb = float(np.linalg.norm(da)), float(np.linalg.norm(db))
-    return na > 0 and nb > 0 and float(da @ db) >= na * nb * math.cos(math.radians(0.01))
+    """Whether b continues a (which starts at ``a_start``) within 0.01 degree (plain floats: it runs once
+    per move)."""
+    da = [p - q for p, q in zip(a.xyz_mm, a_start)]
+    db = [p - q for p, q in zip(b.xyz_mm, a.xyz_mm)]
+    na, nb = math.hypot(*da), math.hypot(*db)
+    return na > 0 and nb > 0 and sum(x * y for x, y in zip(da, db)) >= na * nb * _COS_COLLINEAR
 
 
 def _changes(flows: list[tuple[float, float]], step: float) -> int:
@@ -393,8 +398,10 @@ def fit_flow(program: Program, controller: Controller, cell, settings: FitSettin
         if isinstance(prev, MoveL) and gap_s > 0 and start is not None:
             # commands closer than one output cycle apart at the move's speed: only the later one would act
             # (the values are laid again from the paint at the end)
-            ins = replace(ins, flow=_cycle_thin(prev.flow, ins.flow, math.dist(prev.xyz_mm, start),
-                                                gap_s * max(prev.speed_mm_s, ins.speed_mm_s)))
+            thinned = _cycle_thin(prev.flow, ins.flow, math.dist(prev.xyz_mm, start),
+                                  gap_s * max(prev.speed_mm_s, ins.speed_mm_s))
+            if thinned != ins.flow:
+                ins = replace(ins, flow=thinned)
         room = not most or _changes([*prev.flow, *ins.flow], step) <= max(1, most - 2) if isinstance(prev, MoveL) else True
         # a move too short for the look-ahead to stop in from its speed (v^2 / (2 a N) a move) merges with its
         # neighbour at the same speed even beyond the commands a move may carry (the fewest-commands rule then
