@@ -276,6 +276,12 @@ def fit_to_controller(program: Program, controller: Controller, cell, settings: 
 
 
 
+def _with_flow(m: MoveL, flow: tuple[tuple[float, float], ...]) -> MoveL:
+    """``m`` with other flow commands (``dataclasses.replace`` without its introspection: it runs once or more
+    per move)."""
+    return MoveL(m.xyz_mm, m.speed_mm_s, m.time_s, m.blend_mm, m.kind, tuple(flow))
+
+
 _COS_COLLINEAR = math.cos(math.radians(0.01))
 
 
@@ -333,7 +339,7 @@ def _explicit(instructions) -> list:
     out, cmd = [], None
     for ins in instructions:
         if isinstance(ins, MoveL) and cmd is not None and not (ins.flow and ins.flow[0][0] <= 1e-12):
-            ins = replace(ins, flow=((0.0, cmd), *ins.flow))
+            ins = _with_flow(ins, ((0.0, cmd), *ins.flow))
         if isinstance(ins, MoveL) and ins.flow:
             cmd = ins.flow[-1][1]
         out.append(ins)
@@ -401,7 +407,7 @@ def fit_flow(program: Program, controller: Controller, cell, settings: FitSettin
             thinned = _cycle_thin(prev.flow, ins.flow, math.dist(prev.xyz_mm, start),
                                   gap_s * max(prev.speed_mm_s, ins.speed_mm_s))
             if thinned != ins.flow:
-                ins = replace(ins, flow=thinned)
+                ins = _with_flow(ins, thinned)
         room = not most or _changes([*prev.flow, *ins.flow], step) <= max(1, most - 2) if isinstance(prev, MoveL) else True
         # a move too short for the look-ahead to stop in from its speed (v^2 / (2 a N) a move) merges with its
         # neighbour at the same speed even beyond the commands a move may carry (the fewest-commands rule then
@@ -443,7 +449,7 @@ def fit_flow(program: Program, controller: Controller, cell, settings: FitSettin
         if isinstance(ins, SprayOn | SprayOff):
             valve = isinstance(ins, SprayOn)
         elif isinstance(ins, MoveL) and ins.flow and not valve:
-            out[k] = replace(ins, flow=())
+            out[k] = _with_flow(ins, ())
     fitted = replace(program, instructions=tuple(out))
     moves = [i for i in out if i.op in ("MoveL", "MoveJ")]
     xyz, speed, blend, dwell, is_dwell, index = _rows(fitted, moves[0].xyz_mm if moves else (0.0, 0.0, 0.0))
@@ -489,7 +495,7 @@ def fit_flow(program: Program, controller: Controller, cell, settings: FitSettin
                 q = law.rate(c) * factor
                 clipped += int(np.any((c > 0) & (q < law.min_rate - 1e-9)))
                 c = np.where(c > 0, law.command(np.clip(q, law.min_rate, 1.0)), 0.0)
-            out[k] = replace(ins, flow=tuple(zip(d[:-1].tolist(), c.tolist())))
+            out[k] = _with_flow(ins, tuple(zip(d[:-1].tolist(), c.tolist())))
         figures.update({"modelled_time_s": tm.total_s, "predicted_stops": int(sum(tm.stops().values())),
                         "moves_below_least_flow": clipped,
                         "distinct_speeds": len(np.unique(np.round(speed[~is_dwell & (speed > 0)], 3)))})
@@ -513,7 +519,7 @@ def fit_flow(program: Program, controller: Controller, cell, settings: FitSettin
                 move_len = math.dist(ins.xyz_mm, positions[k]) if positions[k] is not None else flows[-1][0]
                 flows = _fewer(flows, most, move_len, law)
             dropped += len(ins.flow) - len(flows)
-            out[k] = replace(ins, flow=tuple(flows))
+            out[k] = _with_flow(ins, tuple(flows))
             if flows:
                 last = flows[-1][1]
     if settings.flow_cut_blend_mm >= 0:
@@ -623,7 +629,7 @@ def _cut(out: list, blend_mm: float, min_piece_s: float) -> list:
             if tail:
                 nxt = next((j for j in range(k + 1, len(out)) if isinstance(out[j], MoveL | MoveJ)), None)
                 if nxt is not None and isinstance(out[nxt], MoveL) and not (out[nxt].flow and out[nxt].flow[0][0] <= 1e-9):
-                    out[nxt] = replace(out[nxt], flow=((0.0, tail[-1][1]), *out[nxt].flow))
+                    out[nxt] = _with_flow(out[nxt], ((0.0, tail[-1][1]), *out[nxt].flow))
                 elif nxt is None or not isinstance(out[nxt], MoveL):
                     kept.append((max(total - gap, 0.0), tail[-1][1]) if kept and kept[-1][0] < total - 2 * gap
                                 else tail[-1])
@@ -710,7 +716,7 @@ def _exact_values(out: list, law: FlowLaw, controller: Controller, cell, paint: 
         while at + n < len(ev_k) and ev_k[at + n] == k:
             n += 1
         ins = new[k]
-        new[k] = replace(ins, flow=tuple((dd, float(values[at + j])) for j, (dd, _) in enumerate(ins.flow)))
+        new[k] = _with_flow(ins, tuple((dd, float(values[at + j])) for j, (dd, _) in enumerate(ins.flow)))
         at += n
     return new, clipped, tm
 
@@ -760,7 +766,7 @@ def _send_early(out: list, index: np.ndarray, xyz: np.ndarray, length: np.ndarra
     for k, ins in enumerate(out):
         if isinstance(ins, MoveL) and (ins.flow or k in events):
             evs = sorted(events.get(k, []), key=lambda e: (e[0], e[2]))
-            new[k] = replace(ins, flow=tuple((dd, cc) for dd, cc, _ in evs))
+            new[k] = _with_flow(ins, tuple((dd, cc) for dd, cc, _ in evs))
     return new
 
 
