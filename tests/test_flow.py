@@ -335,3 +335,75 @@ def test_the_flow_preset_follows_the_cells_stiffness():
     assert flow_preset(5000.0, 250_000.0) == "ramps"     # the default gantry: a / j = 0.02 s
     assert flow_preset(2500.0, 25_000.0) == "steps"      # the UR10: 0.1 s, its jerk governs every speed change
     assert FLOW_PRESETS["steps"]["level_steps"] and not FLOW_PRESETS["ramps"]["level_steps"]
+
+
+def test_segment_times_ramp_a_gaps_halves_at_the_mean_speed():
+    # the middle point is a gap's: its halves at the mean of their ends' speeds, its neighbours' own halves
+    # at the slower end's
+    t = segment_times(np.array([10.0, 30.0, 10.0]), np.array([2.0, 2.0]), np.array([0, 3]),
+                      np.array([False, True, False]))
+    assert np.allclose(t, [0.1, 2 * 2.0 / 40.0, 0.1])
+
+
+def test_a_gap_inside_a_line_is_crossed_at_the_machines_speed(monkeypatch):
+    """Two dark bars with white between them on every line: the gap's points go at the machine's speed
+    from half-way along their first and last segment, the spray ends and starts there, and the executed
+    wall is the one the whole segment at the sprayed point's speed paints."""
+    from paintcam.motion import MotionSettings, plan_motion
+    from paintcam.motion.trajectory import executed_canvas, layer_route
+    from paintcam.plan import quality
+
+    g = np.full((40, 160), 255, np.uint8)
+    g[:, 10:50] = 60
+    g[:, 110:150] = 60
+    target = make_target(g.astype(np.float64) / 255.0, 160.0, 1.0)
+    profile = load_profile("paper-2015")
+    fl = plan(target, profile, PlanSettings(strokes_mm=(9.0,), modulate="flow"))
+    layer = fl.layers[0]
+    q, v = np.asarray(layer.flow), layer.speed_mm_s()
+    x = layer.paths.xy[:, 0]
+    gap = (q == 0) & (x > 65) & (x < 95)
+    assert gap.any() and np.allclose(v[gap], 1000.0)
+    sprayed = v[q > 0]
+    assert sprayed.max() < 500.0            # the bars are painted well below the gap's speed
+    ms = MotionSettings(flow=profile.flow)
+    route = layer_route(layer, ms)
+    ends = np.flatnonzero((route.point < 0) & (route.owner >= 0))
+    assert len(ends) >= 2 * layer.paths.n_paths  # a gap's two ends on every line that crosses it
+    motion = plan_motion(fl, ms)
+    lm = motion.layers[0]
+    # the spray closes at a gap's end vertex: every on stretch ends or starts on one (or at a line's end)
+    s_on = lm.spray_on_s
+    assert len(s_on)
+    from paintcam.motion.trajectory import _time_at
+
+    t_end = _time_at(lm, route.s_mm[ends])
+    hit = np.min(np.abs(s_on.ravel()[:, None] - t_end[None, :]), axis=0)
+    assert np.all(hit < 1e-6)
+    # the off intervals between two stretches on one line (the same y): the gap, crossed in less than a
+    # quarter of what it takes at the bars' speed
+    from paintcam.motion.trajectory import _phase_state
+
+    s0, _, _, _ = _phase_state(lm, s_on[:-1, 1])
+    s1, _, _, _ = _phase_state(lm, s_on[1:, 0])
+    y0 = np.interp(s0, lm.s_mm, lm.xyz_mm[:, 1])
+    y1 = np.interp(s1, lm.s_mm, lm.xyz_mm[:, 1])
+    x0 = np.interp(s0, lm.s_mm, lm.xyz_mm[:, 0])
+    x1 = np.interp(s1, lm.s_mm, lm.xyz_mm[:, 0])
+    across = (np.abs(y1 - y0) < 1e-6) & (np.abs(x1 - x0) > 40)
+    assert across.sum() >= layer.paths.n_paths - 1
+    crossing = (s_on[1:, 0] - s_on[:-1, 1])[across]
+    slow = np.abs(x1 - x0)[across] / np.median(sprayed)
+    assert np.all(crossing < 0.25 * slow)
+    along_gaps = float(crossing.mean())
+    wall = executed_canvas(fl, motion)
+    # the same plan, every gap's first and last segment run whole at the sprayed point's speed (as before)
+    import paintcam.motion.trajectory as trajectory
+
+    monkeypatch.setattr(trajectory, "_split_gap_ends", lambda layer, *arrays: (*arrays, arrays[2].copy()))
+    whole = plan_motion(fl, ms)
+    same = quality(wall, executed_canvas(fl, whole)).rmse
+    print(f"\ngap crossing {along_gaps:.3f} s (at the bars' speed {slow.mean():.2f} s); layer {lm.time_s:.1f} s "
+          f"against {whole.time_s:.1f} s with whole segments; the walls differ by RMSE {same:.5f}")
+    assert same <= 5e-4     # the 4 ms samples straddle the new vertex differently
+    assert lm.time_s < 0.9 * whole.time_s

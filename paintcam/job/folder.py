@@ -143,7 +143,10 @@ def _cell_painting(cell, settings: PlanSettings, motion: MotionOptions) -> tuple
         j = lim.jerk_mm_s3[0] if lim.isotropic else min(lim.jerk_mm_s3[:2])
         settings = replace(settings, **FLOW_PRESETS[flow_preset(a, j)])
         f = settings.flow_accel_fraction
-        settings = replace(settings, accel_mm_s2=f * a, jerk_mm_s3=f * j)
+        settings = replace(settings, accel_mm_s2=f * a, jerk_mm_s3=f * j, gap_accel_mm_s2=a)
+        v = lim.speed_mm_s[0] if lim.isotropic else min(lim.speed_mm_s[:2])
+        if v < settings.vmax_mm_s:   # the gaps inside a line go at the machine's speed, at most
+            settings = replace(settings, vmax_mm_s=v)
         speed = None
     if speed is not None and speed < settings.vmax_mm_s:
         notes.append(f"planned at most {speed:g} mm/s, cell '{cell.name}''s painting speed (painting.speed_mm_s), "

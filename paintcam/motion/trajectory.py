@@ -278,6 +278,44 @@ def _room(p: np.ndarray, u: np.ndarray, bounds: tuple[tuple[float, float], ...] 
     return max(room, 0.0)
 
 
+def _split_gap_ends(layer: Layer, verts: np.ndarray, kinds: np.ndarray, point: np.ndarray, burst_point: np.ndarray,
+                    seg_points: np.ndarray):
+    """Flow mode: a vertex half-way along every painting segment between a sprayed point and a faster spray-off
+    one (the ends of a gap the plan crosses at the machine's speed, :func:`paintcam.plan.lsq.gap_speeds`).
+
+    The plan point sprays over half the segment to each neighbour; beyond that half the valve is closed, and
+    the machine may speed up there instead of running the whole segment at the sprayed point's speed. The
+    first half belongs to the sprayed point (``seg_points`` (p, p): its speed, all its length to its dwell),
+    the second to the spray-off one. The new vertex is no plan point (``point`` -1) but carries its sprayed
+    neighbour's rate (``owner``): the spray ends (or starts) there. Returns the six arrays."""
+    flow = np.asarray(layer.flow, dtype=np.float64)
+    speed = layer.speed_mm_s()
+    a, b = seg_points[:, 0], seg_points[:, 1]
+    both = (a >= 0) & (b >= 0) & (kinds == PAINT)
+    qa = np.where(both, flow[np.maximum(a, 0)], 0.0)
+    qb = np.where(both, flow[np.maximum(b, 0)], 0.0)
+    va = np.where(both, speed[np.maximum(a, 0)], 0.0)
+    vb = np.where(both, speed[np.maximum(b, 0)], 0.0)
+    split = both & (((qa > 0) & (qb <= 0) & (vb > va * (1 + 1e-9))) | ((qa <= 0) & (qb > 0) & (va > vb * (1 + 1e-9))))
+    owner = point.copy()
+    if not split.any():
+        return verts, kinds, point, burst_point, seg_points, owner
+    j = np.flatnonzero(split)
+    mid = 0.5 * (verts[j] + verts[j + 1])
+    sprayed = np.where(qa[j] > 0, a[j], b[j])
+    verts = np.insert(verts, j + 1, mid, axis=0)
+    kinds = np.insert(kinds, j + 1, kinds[j])
+    point = np.insert(point, j + 1, -1)
+    burst_point = np.insert(burst_point, j + 1, -1)
+    owner = np.insert(owner, j + 1, sprayed)
+    first = a[j][:, None].repeat(2, axis=1)     # (p, p): the first half is all the first point's
+    second = b[j][:, None].repeat(2, axis=1)    # (q, q): the second half the second's
+    seg_points = seg_points.copy()
+    seg_points[j] = first
+    seg_points = np.insert(seg_points, j + 1, second, axis=0)
+    return verts, kinds, point, burst_point, seg_points, owner
+
+
 def _runs_added(idx: np.ndarray, path_of: np.ndarray, pts: np.ndarray, counts: np.ndarray, closed: np.ndarray,
                 run_mm: np.ndarray, bounds: tuple[tuple[float, float], ...] | None = None):
     """The painted vertices with a run-in vertex (plan point -1) before and a run-out after every open path
@@ -436,6 +474,8 @@ class Route:
     vmax: np.ndarray         # (w,) the machine's limit in each window
     layer_index: int = 0     # the layer's index in the plan
     min_rate: float = 0.0    # flow mode: the regulator's least rate fraction
+    owner: np.ndarray | None = None  # (m,) flow mode: the plan point whose rate a vertex carries (a gap's end
+                                     # vertex: its sprayed neighbour's; :func:`_split_gap_ends`); None: point
 
 
 def _run_lengths(layer: Layer, lim: Limits, margin: float) -> np.ndarray:
@@ -466,6 +506,10 @@ def layer_route(layer: Layer, settings: MotionSettings, start_xyz: np.ndarray | 
     run = _run_lengths(layer, lim, settings.run_margin) if layer.flow is not None else None
     verts, kinds, point, burst_point, seg_points = _route(layer, start_xyz, settings.clearance_mm, run,
                                                           settings.bounds_mm)
+    owner = point
+    if layer.flow is not None:
+        verts, kinds, point, burst_point, seg_points, owner = _split_gap_ends(layer, verts, kinds, point,
+                                                                              burst_point, seg_points)
     d = np.diff(verts, axis=0)
     seg_len = np.linalg.norm(d, axis=1)
     u = d / seg_len[:, None]
@@ -493,7 +537,7 @@ def layer_route(layer: Layer, settings: MotionSettings, start_xyz: np.ndarray | 
     return Route(layer, verts, kinds, point, burst_point, seg_points, seg_len, s_mm, v_dir, vertex_limit,
                  knots, window, np.minimum.reduceat(a_dir, starts), np.minimum.reduceat(j_dir, starts),
                  np.minimum.reduceat(v_dir, starts), layer_index,
-                 settings.flow.min_rate if settings.flow is not None else 0.0)
+                 settings.flow.min_rate if settings.flow is not None else 0.0, owner)
 
 
 def time_route(route: Route, dwell_s: np.ndarray | None = None, window_speed: np.ndarray | None = None,
@@ -564,13 +608,19 @@ def _flow_runs(r: Route) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     plan deposits it); consecutive sprayed points make one stretch."""
     layer = r.layer
     flow = np.asarray(layer.flow, dtype=np.float64)
-    rate = np.where(r.point >= 0, flow[np.maximum(r.point, 0)], 0.0)
+    owner = r.point if r.owner is None else r.owner
+    rate = np.where(owner >= 0, flow[np.maximum(owner, 0)], 0.0)
     paint = r.kinds == PAINT
     speed = layer.speed_mm_s()
     plan_speed = np.where(r.point >= 0, speed[np.maximum(r.point, 0)], np.inf)
     on = rate > 0
-    half_in = np.concatenate([[0.0], np.where(paint, 0.5 * r.seg_len, 0.0)])
-    half_out = np.concatenate([np.where(paint, 0.5 * r.seg_len, 0.0), [0.0]])
+    # a segment whose two ends are one plan point's (a gap's end, :func:`_split_gap_ends`) is all that
+    # point's: the spray stretch ends (or starts) at its far vertex
+    own = paint & (r.seg_points[:, 0] == r.seg_points[:, 1]) & (r.seg_points[:, 0] >= 0)
+    half = np.where(paint, np.where(own, 1.0, 0.5) * r.seg_len, 0.0)
+    gap_end = (r.point < 0) & (owner >= 0)
+    half_in = np.where(gap_end, 0.0, np.concatenate([[0.0], half]))
+    half_out = np.where(gap_end, 0.0, np.concatenate([half, [0.0]]))
     # a stretch breaks where a vertex is off or where the segment between two on vertices is not painted
     joined = on[:-1] & on[1:] & paint
     start = on & ~np.concatenate([[False], joined])

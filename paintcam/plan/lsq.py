@@ -45,7 +45,7 @@ from scipy.sparse import csr_matrix
 from .spray import Stroke, stroke_kernel
 from .timing import DepositOperator
 
-__all__ = ["LayerOperator", "LsqRecord", "LsqSettings", "adjust_levels", "solve_flow", "solve_lsq", "speed_levels", "valve_floor",
+__all__ = ["LayerOperator", "LsqRecord", "LsqSettings", "adjust_levels", "gap_speeds", "inner_gaps", "solve_flow", "solve_lsq", "speed_levels", "valve_floor",
            "valve_rule"]
 
 
@@ -456,21 +456,57 @@ def ramped(v: np.ndarray, ds: np.ndarray, offsets: np.ndarray, accel: float) -> 
     return np.sqrt(np.maximum(np.minimum(np.minimum(fwd, bwd), u), 0.0))
 
 
-def segment_times(v: np.ndarray, seg_len: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+def segment_times(v: np.ndarray, seg_len: np.ndarray, offsets: np.ndarray, ramp: np.ndarray | None = None
+                  ) -> np.ndarray:
     """The time (s) at each point of paths at point speeds ``v`` (px/s): half of each segment beside it on
     its path (``seg_len``: between consecutive points, px; across a path boundary ignored), each segment
-    at the slower of its two ends' speeds (the motion's limit of a segment)."""
+    at the slower of its two ends' speeds (the motion's limit of a segment). A point of ``ramp`` (a gap's,
+    where the machine changes speed freely) takes its halves at the mean of the two ends' speeds instead."""
     n = len(v)
     if n == 0:
         return np.zeros(0)
     same = np.ones(max(n - 1, 0), bool)
     inner = np.asarray(offsets)[1:-1]
     same[inner[(inner > 0) & (inner < n)] - 1] = False
-    seg_t = np.where(same, 0.5 * seg_len / np.maximum(np.minimum(v[:-1], v[1:]), 1e-12), 0.0)
+    slow = np.maximum(np.minimum(v[:-1], v[1:]), 1e-12)
+    seg_t = np.where(same, 0.5 * seg_len / slow, 0.0)
     out = np.zeros(n)
-    out[:-1] += seg_t
-    out[1:] += seg_t
+    if ramp is None or not ramp.any():
+        out[:-1] += seg_t
+        out[1:] += seg_t
+        return out
+    mean_t = np.where(same, seg_len / np.maximum(v[:-1] + v[1:], 1e-12), 0.0)
+    out[:-1] += np.where(ramp[:-1], mean_t, seg_t)
+    out[1:] += np.where(ramp[1:], mean_t, seg_t)
     return out
+
+
+def inner_gaps(on: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """The spray-off points of every path (``offsets``) that have a sprayed point before and after them on
+    their path: the gaps a line crosses with the valve closed (not its ends, which the plan trims)."""
+    out = np.zeros(len(on), bool)
+    for a, b in zip(offsets[:-1], offsets[1:]):
+        hit = np.flatnonzero(on[a:b])
+        if len(hit) >= 2:
+            out[a + hit[0]:a + hit[-1]] = ~on[a + hit[0]:a + hit[-1]]
+    return out
+
+
+def gap_speeds(v: np.ndarray, on: np.ndarray, ds: np.ndarray, offsets: np.ndarray, gap_speed: float,
+               gap_accel: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The speeds (px/s) at which the plan times and programs every point of paths at speeds ``v`` with
+    the spray ``on``, and the gaps' points: a point of a gap (:func:`inner_gaps`) is programmed at
+    ``gap_speed`` and timed at the ramp from its sprayed neighbours' speeds up to it within ``gap_accel``
+    (:func:`ramped`; never slower than ``v``; :func:`segment_times` with ``ramp``: the motion speeds up from
+    half-way to the sprayed neighbour, :func:`paintcam.motion.trajectory._split_gap_ends`); any other point
+    at ``v``, both. The ramp leaves out the jerk: on a jerk-limited arm a short gap takes longer than this
+    (the motion's time is the executed one)."""
+    gap = inner_gaps(on, offsets)
+    if not gap.any() or not math.isfinite(gap_speed):
+        return v, v, gap
+    top = np.maximum(v, gap_speed)
+    ramp = ramped(np.where(gap, top, v), ds, offsets, gap_accel)
+    return np.where(gap, np.maximum(ramp, v), v), np.where(gap, top, v), gap
 
 
 def level_slope(k: np.ndarray, offsets: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -500,7 +536,8 @@ def solve_flow(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nd
                min_rate: float, settings: LsqSettings = LsqSettings(), levels: int = 32, ratio: float = 1.2,
                progress: Callable[[float], None] | None = None, valve_s: tuple[float, float] = (0.0, 0.0),
                rounds: int = 4, piece: float = 0.25, accel_px_s2: float = math.inf,
-               jerk_px_s3: float = math.inf, step_rule: bool = True
+               jerk_px_s3: float = math.inf, step_rule: bool = True, gap_accel_px_s2: float | None = None,
+               gap_speed_px_s: float | None = None
                ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], LsqRecord]:
     """Flow mode: per layer the time at every point (s: the half-segments beside it, each at the slower of
     its ends' speeds), the rate fraction there (0: spray off; else within ``[min_rate, 1]``), the point's
@@ -524,6 +561,11 @@ def solve_flow(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nd
     windows ran it); without it a ramp may cross several levels at once, and the programs' flow follows the
     controller's own speed there (:func:`paintcam.post.fit_flow`). The job chooses by the cell
     (:data:`paintcam.plan.FLOW_PRESETS`).
+
+    A gap inside a line (spray-off points with sprayed ones on both sides) is crossed as a spray-off move
+    should be: its points' speed is ``gap_speed_px_s`` (the machine's; default ``vmax_px_s``), and their time
+    the ramp up to it and back within ``gap_accel_px_s2`` (the machine's full acceleration; default
+    ``accel_px_s2``) from the sprayed points' speeds (:func:`gap_speeds`).
     """
     s = settings
     record = LsqRecord()
@@ -583,10 +625,14 @@ def solve_flow(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nd
                     x = np.concatenate([[0.0], np.cumsum(dx)])
                     slowest = np.minimum(level_slope(lv, offs[k], x), len(speeds) - 1)
                     lv = np.where(on_now[cuts[k]:cuts[k + 1]], np.maximum(lv, slowest), lv)
-            out.append(segment_times(speeds[lv], seg_lens[k], offs[k]))
-            point_speed[cuts[k]:cuts[k + 1]] = speeds[lv]
+            v_pt = speeds[lv]
+            v_time, v_prog, gap = gap_speeds(v_pt, on_now[cuts[k]:cuts[k + 1]], d, offs[k], gap_v, gap_a)
+            out.append(segment_times(v_time, seg_lens[k], offs[k], gap))
+            point_speed[cuts[k]:cuts[k + 1]] = v_prog
         return np.concatenate(out)
 
+    gap_v = vmax_px_s if gap_speed_px_s is None else gap_speed_px_s
+    gap_a = accel_px_s2 if gap_accel_px_s2 is None else gap_accel_px_s2
     seg_lens = [np.linalg.norm(np.diff(np.asarray(uv, np.float64), axis=0), axis=1) for uv in uvs]
     point_speed = np.zeros(len(ds_all))
     on_now = np.ones(len(ds_all), bool)

@@ -73,6 +73,8 @@ class PlanSettings:
     flow_accel_fraction: float = 0.5  # flow: of the cell's acceleration and jerk, what the plan's ramps use
     flow_piece: float = 0.05        # flow: the shortest stretch at one speed, in stroke diameters
                                     # (these three: the job sets them from the cell, FLOW_PRESETS)
+    gap_accel_mm_s2: float = 5000.0 # flow: the acceleration across a spray-off gap inside a line, mm/s^2 (the
+                                    # job sets it to the cell's full x/y one); the gap's speed is vmax_mm_s
 
 
 # Flow mode's speed changes, by how stiff the cell's dynamics are (its acceleration over its jerk, the time a
@@ -127,6 +129,7 @@ def validate_settings(s: PlanSettings) -> None:
         raise InputError(f"flow_levels must be a whole number from 1 to 32, not {s.flow_levels!r}")
     positive("accel_mm_s2", s.accel_mm_s2)
     positive("jerk_mm_s3", s.jerk_mm_s3)
+    positive("gap_accel_mm_s2", s.gap_accel_mm_s2)
     if not (isinstance(s.flow_accel_fraction, (int, float)) and 0.05 <= s.flow_accel_fraction <= 1.0):
         raise InputError(f"flow_accel_fraction must be within 0.05-1, not {s.flow_accel_fraction!r}")
     if not (isinstance(s.flow_piece, (int, float)) and 0.0 <= s.flow_piece <= 4.0):
@@ -314,7 +317,8 @@ def _flow_layers(target: Target, strokes: list[Stroke], paths: list[Toolpath], s
                                       [tp.offsets for tp in paths], strokes, ppm, s.vmax_mm_s * ppm, flow.min_rate,
                                       settings, s.flow_levels, s.level_ratio, progress, valve_s,
                                       accel_px_s2=s.accel_mm_s2 * ppm, jerk_px_s3=s.jerk_mm_s3 * ppm,
-                                      step_rule=s.level_steps, piece=s.flow_piece)
+                                      step_rule=s.level_steps, piece=s.flow_piece,
+                                      gap_accel_px_s2=s.gap_accel_mm_s2 * ppm)
     layers = []
     for stroke, tp, tau, q, v, spacing in zip(strokes, paths, times, rates, speeds, spacings):
         keep = np.zeros(len(tp), bool)
