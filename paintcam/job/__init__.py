@@ -13,7 +13,8 @@ succeeded. Each function returns the report (a dict) it wrote.
   every target from the job's ``motion.npz``, then their dry run against the job's target, plan and motion
   (``programs``).
 - The files: ``planfile`` (``plan.npz``), ``motionfile`` (``motion.npz``), ``report`` (``report.json``'s
-  figures), ``plots`` (the pictures; matplotlib, imported when a picture is drawn).
+  figures), ``plots`` (the pictures; matplotlib, imported when a picture is drawn), ``timelapse``
+  (``timelapse.mp4``, :func:`write_timelapse`).
 
 This is the top of the pipeline: it may import every stage's face, and no stage imports it.
 """
@@ -26,11 +27,12 @@ from .planfile import read_plan, write_plan
 from .planning import plan_job
 from .programs import SHIPPED_TARGETS, job_cell, post_job, post_stations, verify_job, verify_stations
 from .report import plan_report
+from .timelapse import write_timelapse
 from .wall import DEFAULT_OVERLAP_MM, StationOptions, is_wall, plan_wall, seam_figures, station_dirs, validate_stations
 
 __all__ = [
     "DEFAULT_OVERLAP_MM", "SHIPPED_TARGETS", "FinishedJob", "MotionOptions", "StationOptions", "finish_job",
     "is_wall", "job_cell", "plan_job", "plan_report", "plan_wall", "post_job", "post_stations", "read_motion",
     "read_motion_file", "read_plan", "seam_figures", "station_dirs", "validate_stations", "verify_job",
-    "verify_stations", "write_job", "write_motion", "write_plan",
+    "verify_stations", "write_job", "write_motion", "write_plan", "write_timelapse",
 ]

@@ -86,7 +86,8 @@ def write_job(out_dir: str | Path, job: FinishedJob) -> dict[str, Any]:
     report = dict(job.report)
     files = _write_plan_folder(out, job.plan, job.target, job.canvases)
     if job.executed is not None:
-        files += _write_motion_files(out, job.plan, job.executed)
+        names, report["timelapse"] = _write_motion_files(out, job.plan, job.executed)
+        files += names
     sch = report.get("schedule")
     if sch is not None:
         from . import plots
@@ -197,17 +198,23 @@ def _execute(result: Plan, cell, motion: MotionOptions, progress: Progress | Non
     return _Executed(ex, figures, cell_report, cell, reach)
 
 
-def _write_motion_files(out: Path, result: Plan, ex: _Executed) -> list[str]:
+def _write_motion_files(out: Path, result: Plan, ex: _Executed) -> tuple[list[str], dict[str, Any]]:
+    """motion.npz, executed.png, reach.png and timelapse.mp4 (with its still); the names and the
+    time-lapse's figures."""
     from ..motion import reach_figure
     from . import plots
     from .motionfile import write_motion
+    from .timelapse import write_timelapse
 
     files = [write_motion(out / "motion.npz", ex.execution.motion, {"cell": ex.cell.name}).name,
              write_png(out / "executed.png", plots.to_gray8(ex.execution.canvas)).name]
     if ex.reach is not None:
         xs, ys, grid, z = ex.reach
         files.append(write_figure(out / "reach.png", reach_figure(xs, ys, grid, z, ex.cell.name)).name)
-    return files
+    # 720 px wide, or the canvas's own width up from 240 px for a small one (a quarter of the encoding time)
+    width = min(720, max(240, 2 * (result.shape[1] // 2)))
+    lapse = write_timelapse(result, ex.execution.motion, out / "timelapse.mp4", width_px=width)
+    return files + list(lapse["files"]), {k: v for k, v in lapse.items() if k != "files"}
 
 
 def _baseline(result: Plan, raster: Plan, target: np.ndarray) -> dict[str, Any]:
