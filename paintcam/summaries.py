@@ -65,7 +65,8 @@ def plan_summary(report: dict, out_dir: Path) -> None:
             console.print(f"execution time: {_breakdown_line(ex['breakdown']['total'])}")
     for msg in report["messages"]:
         console.print(f"note: {msg}")
-    console.print(f"job folder: {out_dir}")
+    console.print(f"job folder: {out_dir}" + (" (open report.html; timelapse.mp4 films the painting)"
+                                              if "timelapse" in report else " (open report.html)"))
 
 
 def wall_summary(report: dict, out_dir: Path) -> None:
@@ -170,6 +171,9 @@ def run_summary(report: dict, programs: dict, verified: dict, out_dir: Path) -> 
                       f"{v.get('rmse_vs_target', float('nan')):.4f}, vs motion {v.get('rmse_vs_executed', float('nan')):.5f}",
                       f"{p['folder']}/{files}")
     table.add_row("compute", f"{report['compute_s']:.1f} s plan and motion", str(out_dir))
+    table.add_row("report", "every figure and picture on one page; the painting filmed" if "timelapse" in report
+                  else "every figure and picture on one page",
+                  "report.html" + (", timelapse.mp4" if "timelapse" in report else ""))
     _console().print(table)
     for msg in report["messages"]:
         _console().print(f"note: {msg}")

@@ -193,3 +193,7 @@ def test_a_planned_job_folder_holds_the_timelapse_and_its_figures(tmp_path):
     cap = cv2.VideoCapture(str(out / "timelapse.mp4"))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 500
     cap.release()
+    # report.html shows the still and the video's figures in its time-lapse section
+    page = (out / "report.html").read_text()
+    section = page.split('<section id="timelapse">', 1)[1].split("</section>", 1)[0]
+    assert "<code>timelapse_last.png</code>" in section and "500 frames" in section and "not in this job" not in section

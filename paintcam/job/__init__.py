@@ -14,14 +14,16 @@ succeeded. Each function returns the report (a dict) it wrote.
   (``programs``).
 - The files: ``planfile`` (``plan.npz``), ``motionfile`` (``motion.npz``), ``report`` (``report.json``'s
   figures), ``plots`` (the pictures; matplotlib, imported when a picture is drawn), ``timelapse``
-  (``timelapse.mp4``, :func:`write_timelapse`).
+  (``timelapse.mp4``, :func:`write_timelapse`), ``html`` (``report.html``, :func:`write_report_html`: one
+  self-contained page of the report and the pictures, rewritten with every ``report.json``).
 
 This is the top of the pipeline: it may import every stage's face, and no stage imports it.
 """
 
 from __future__ import annotations
 
-from .folder import FinishedJob, MotionOptions, finish_job, write_job
+from .folder import FinishedJob, MotionOptions, finish_job, write_job, write_report
+from .html import missing_sections, render_report_html, write_report_html
 from .motionfile import read_motion, read_motion_file, write_motion
 from .planfile import read_plan, write_plan
 from .planning import plan_job
@@ -34,5 +36,6 @@ __all__ = [
     "DEFAULT_OVERLAP_MM", "SHIPPED_TARGETS", "FinishedJob", "MotionOptions", "StationOptions", "finish_job",
     "is_wall", "job_cell", "plan_job", "plan_report", "plan_wall", "post_job", "post_stations", "read_motion",
     "read_motion_file", "read_plan", "seam_figures", "station_dirs", "validate_stations", "verify_job",
-    "verify_stations", "write_job", "write_motion", "write_plan", "write_timelapse",
+    "verify_stations", "write_job", "write_motion", "write_plan", "write_report", "write_report_html",
+    "write_timelapse", "missing_sections", "render_report_html",
 ]

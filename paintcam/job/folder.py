@@ -103,8 +103,19 @@ def write_job(out_dir: str | Path, job: FinishedJob) -> dict[str, Any]:
     report["plan_compute_s"] = report["compute_s"] - (job.executed.figures["compute_s"] if job.executed is not None
                                                       else 0.0)
     report["peak_rss_mb"] = _peak_rss_mb()
-    write_json(out / "report.json", report)
+    write_report(out, report)
     return report
+
+
+def write_report(job: Path, report: dict[str, Any]) -> None:
+    """``report.json``, then ``report.html`` from it and the folder's pictures (listed in ``files``)."""
+    from .html import write_report_html
+
+    files = report.get("files")
+    if isinstance(files, list) and "report.html" not in files:
+        report["files"] = sorted([*files, "report.html"])
+    write_json(job / "report.json", report)
+    write_report_html(job)
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..base import InputError, write_figure, write_json
+from .folder import write_report
 
 __all__ = ["SHIPPED_TARGETS", "post_job", "post_stations", "verify_job", "verify_stations"]
 
@@ -188,7 +189,7 @@ def _write_rendered(job: Path, report: dict[str, Any], emitted: list, warnings: 
                        "controller": em.meta.get("controller", {}),
                        "fit": em.meta.get("fit", {})}
     report.setdefault("programs", {}).update(out)
-    write_json(job / "report.json", report)
+    write_report(job, report)
     return out
 
 
@@ -399,7 +400,7 @@ def verify_job(programs: list[str | Path], job_dir: str | Path, progress: Progre
         results[label] = fig
     report = _report(job)
     report.setdefault("verify", {}).update(results)
-    write_json(job / "report.json", report)
+    write_report(job, report)
     if progress:
         progress("done", 1.0)
     return results
