@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -171,3 +173,27 @@ def test_more_layers_get_more_iterations():
     _, _, three = solve_lsq(iti, [tp.xy] * 3, [ds] * 3, [STROKE] * 3, 1.0, 1000.0, s)
     assert one.iterations == [4, 2]
     assert three.iterations == [9, 4]
+
+
+def test_a_warm_start_from_a_neighbouring_weight_reaches_its_optimum_in_a_third_of_the_iterations():
+    """The weight search's warm start: the free solve of time weight 0.12 started from the one at 0.1 (the
+    same points) with a third of the iterations ends within 0.5 % of the objective of a cold solve with all
+    of them, and far below a cold solve with that third."""
+    iti, tp = case()
+    ds = tp.step_lengths()
+    full = LsqSettings(time_weight=0.12, max_iterations=90, iterations_per_layer=90)
+    _, _, neighbour = solve_lsq(iti, [tp.xy], [ds], [STROKE], 1.0, 1000.0, replace(full, time_weight=0.1))
+    _, _, cold = solve_lsq(iti, [tp.xy], [ds], [STROKE], 1.0, 1000.0, full)
+    _, _, short = solve_lsq(iti, [tp.xy], [ds], [STROKE], 1.0, 1000.0, replace(full, max_iterations=30,
+                                                                                   iterations_per_layer=30))
+    _, _, warm = solve_lsq(iti, [tp.xy], [ds], [STROKE], 1.0, 1000.0, replace(full, warm_fraction=1 / 3),
+                           warm=neighbour.free_dwell)
+    assert warm.iterations[0] <= 30 and cold.iterations[0] > 30
+    print(f"\nfree objective: cold {cold.objective[0]:.4f} ({cold.iterations[0]} its), warm "
+          f"{warm.objective[0]:.4f} ({warm.iterations[0]}), cold short {short.objective[0]:.4f}")
+    assert warm.objective[0] <= cold.objective[0] * 1.005
+    assert warm.objective[0] < short.objective[0]
+    # a warm start of another length (other paths) is ignored
+    _, _, other = solve_lsq(iti, [tp.xy], [ds], [STROKE], 1.0, 1000.0, replace(full, warm_fraction=1 / 3),
+                            warm=neighbour.free_dwell[:-1])
+    assert other.iterations[0] == cold.iterations[0]

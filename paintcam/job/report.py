@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from typing import Any
 
 import numpy as np
@@ -46,7 +46,9 @@ def _layer_entry(plan: Plan, k: int) -> dict[str, Any]:
         "speed_mm_s": {"min": float(speed.min()) if len(speed) else 0.0,
                        "median": float(np.median(speed)) if len(speed) else 0.0,
                        "max": float(speed.max()) if len(speed) else 0.0},
-        "solver": [asdict(r) for r in layer.solver_records],
+        # the solver's record but its arrays (the lsq warm start, ``free_dwell``: one number per point)
+        "solver": [asdict(replace(r, free_dwell=None)) if getattr(r, "free_dwell", None) is not None else asdict(r)
+                   for r in layer.solver_records],
     }
 
 

@@ -59,6 +59,8 @@ class LsqSettings:
     ftol: float = 1e-9               # stop when an iteration lowers f by less than this fraction
     memory: int = 6                  # L-BFGS correction pairs
     coarse_sigma_px: float = 3.0     # strokes wider than 2x this (in px per sigma) use a coarser grid
+    warm_fraction: float = 1.0       # free solve from a warm start (a neighbouring plan's): this fraction of
+                                     # its iterations
 
 
 @dataclass
@@ -72,6 +74,8 @@ class LsqRecord:
     valve_bridged: int = 0     # gaps the valve could not close in time, sprayed through (points)
     valve_removed: int = 0     # spray-on pieces shorter than the valve opens for, switched off (points)
     speed_levels: tuple[tuple[float, ...], ...] = ()   # flow mode: each layer's path speeds (px/s)
+    free_dwell: np.ndarray | None = None   # the free solve's dwell at every point of every layer (s, float32):
+                                           # the warm start of a plan on the same paths (solve_lsq's ``warm``)
 
 
 def _interpolation(n_fine: int, n_coarse: int, m: int) -> csr_matrix:
@@ -326,7 +330,7 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
               px_per_mm: float, vmax_px_s: float, settings: LsqSettings = LsqSettings(),
               progress: Callable[[float], None] | None = None,
               path_offsets: Sequence[np.ndarray] | None = None, valve_s: tuple[float, float] = (0.0, 0.0),
-              ) -> tuple[list[np.ndarray], list[np.ndarray], LsqRecord]:
+              warm: np.ndarray | None = None) -> tuple[list[np.ndarray], list[np.ndarray], LsqRecord]:
     """Dwell (s) per point of every layer (0 where switched off), the on/off masks, and the record.
 
     ``target``: (h, w) intensity still to lay, canvas frame; per layer ``uvs[k]``: (n, 2) points in pixels,
@@ -334,7 +338,9 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     Every point that is on has ``t >= ds / vmax``. With ``path_offsets`` (per layer, where each path
     starts) and ``valve_s`` = (min_on_s, min_off_s), the switched mask follows :func:`valve_rule` (gaps
     crossed at ``vmax``) before the floored solve, whose floor :func:`valve_floor` raises so that every
-    piece lasts ``min_on_s``.
+    piece lasts ``min_on_s``. ``warm``: the free solve's dwells of a plan on the same points with other
+    weights (its record's ``free_dwell``), where this free solve starts, for ``settings.warm_fraction`` of
+    its iterations; ignored if its length differs.
     """
     s = settings
     record = LsqRecord()
@@ -344,7 +350,12 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     factors = tuple(coarse_factor(st, px_per_mm, s) for st in strokes)
     record.coarse_factors = factors
     free_iterations = max(s.max_iterations, s.iterations_per_layer * len(strokes))
-    total = free_iterations + max(1, free_iterations // 2)
+    floored_iterations = max(1, free_iterations // 2)
+    start = floor
+    if warm is not None and len(warm) == len(floor):
+        start = np.maximum(np.asarray(warm, dtype=np.float64), 0.0)
+        free_iterations = max(1, round(free_iterations * s.warm_fraction))
+    total = free_iterations + floored_iterations
     done = [0]
 
     def tick() -> None:
@@ -355,9 +366,10 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     # free solve, wide strokes on their coarse grids
     problem = _Joint(target, [LayerOperator(uv, st, px_per_mm, target.shape, m)
                               for uv, st, m in zip(uvs, strokes, factors)], px_per_mm, s)
-    x = _minimise(problem, floor / problem.scale, np.zeros_like(floor), np.full_like(floor, np.inf),
+    x = _minimise(problem, start / problem.scale, np.zeros_like(floor), np.full_like(floor, np.inf),
                   free_iterations, s, record, tick)
     t = x * problem.scale
+    record.free_dwell = t.astype(np.float32)
     on = (t >= s.switch_off * floor) & (t > 0.0)  # a point with no length and no dwell is off too
     if path_offsets is not None and (valve_s[0] > 0 or valve_s[1] > 0):
         sizes = [len(uv) for uv in uvs]
@@ -379,8 +391,7 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     lower = np.where(on, floor / scale, 0.0)
     upper = np.where(on, np.inf, 0.0)
     done[0] = free_iterations
-    x = _minimise(problem, np.maximum(t / scale, lower), lower, upper, max(1, free_iterations // 2), s, record,
-                  tick)
+    x = _minimise(problem, np.maximum(t / scale, lower), lower, upper, floored_iterations, s, record, tick)
     dwell = np.where(on, np.maximum(x * scale, floor), 0.0)  # exact floor despite rounding
     record.switched_off = int((~on).sum())
     return problem.parts(dwell), problem.parts(on), record

@@ -340,9 +340,11 @@ def _flow_layers(target: Target, strokes: list[Stroke], paths: list[Toolpath], s
 
 
 def _plan_lsq(target: Target, strokes: list[Stroke], s: PlanSettings, progress: Progress | None,
-              valve_s: tuple[float, float] = (0.0, 0.0), flow: FlowLaw | None = None) -> list[Layer]:
+              valve_s: tuple[float, float] = (0.0, 0.0), flow: FlowLaw | None = None,
+              warm: Warm | None = None) -> list[Layer]:
     """All layers at once: lines over the picture's ink for every stroke, dwells by :func:`solve_lsq`;
-    ``valve_s``: the gun's shortest spray-on and spray-off (s), which the switched paths respect."""
+    ``valve_s``: the gun's shortest spray-on and spray-off (s), which the switched paths respect; ``warm``
+    (speed mode): where the free solve starts."""
     ppm = target.px_per_mm
     mask = region_mask(target.intensity, s.tolerance, None)
     paths = []
@@ -357,12 +359,14 @@ def _plan_lsq(target: Target, strokes: list[Stroke], s: PlanSettings, progress: 
             progress(f"solving {len(strokes)} layer(s) together", 0.02 + 0.98 * f)
 
     settings = LsqSettings(over_weight=s.over_weight, time_weight=s.time_weight,
-                           max_iterations=3 * s.lsq_iterations, iterations_per_layer=s.lsq_iterations)
+                           max_iterations=3 * s.lsq_iterations, iterations_per_layer=s.lsq_iterations,
+                           warm_fraction=1.0 if warm is None else warm.fraction)
     if s.modulate == "flow" and flow is not None:
         return _flow_layers(target, strokes, paths, spacings, s, settings, solver_progress, valve_s, flow)
     dwells, ons, record = solve_lsq(target.intensity, [tp.xy for tp in paths], [tp.step_lengths() for tp in paths],
                                     strokes, ppm, s.vmax_mm_s * ppm, settings, progress=solver_progress,
-                                    path_offsets=[tp.offsets for tp in paths], valve_s=valve_s)
+                                    path_offsets=[tp.offsets for tp in paths], valve_s=valve_s,
+                                    warm=None if warm is None else warm.dwell)
     layers = []
     for stroke, tp, dwell, on, spacing in zip(strokes, paths, dwells, ons, spacings):
         kept, order = tp.keep(on)
@@ -374,9 +378,30 @@ def _plan_lsq(target: Target, strokes: list[Stroke], s: PlanSettings, progress: 
     return layers
 
 
+@dataclass(frozen=True)
+class Warm:
+    """A warm start for the lsq solver (speed mode): the free solve's dwells of a plan of the same picture
+    and strokes with other weights (:func:`free_dwell`), and the fraction of the free iterations to run
+    from there."""
+
+    dwell: np.ndarray
+    fraction: float = 1.0
+
+
+def free_dwell(p: Plan) -> np.ndarray | None:
+    """The lsq free solve's dwell at every path point of ``p`` (before switching), or None (not lsq, or
+    flow mode): the :class:`Warm` start of a plan on the same paths."""
+    for layer in p.layers:
+        for record in layer.solver_records:
+            if isinstance(record, LsqRecord) and record.free_dwell is not None and layer.flow is None:
+                return record.free_dwell
+    return None
+
+
 def plan(target: Target, profile: SprayProfile, settings: PlanSettings = PlanSettings(),
-         progress: Progress | None = None) -> Plan:
-    """Plan ``target`` with ``profile``: layered (largest stroke first) or the raster baseline."""
+         progress: Progress | None = None, warm: Warm | None = None) -> Plan:
+    """Plan ``target`` with ``profile``: layered (largest stroke first) or the raster baseline. ``warm``:
+    the lsq solver's start (a plan of the same strokes with other weights; :func:`free_dwell`)."""
     validate_settings(settings)
     strokes = [profile.stroke_for_diameter(d) for d in settings.strokes_mm]
     raster = settings.strategy == "raster"
@@ -387,7 +412,8 @@ def plan(target: Target, profile: SprayProfile, settings: PlanSettings = PlanSet
         if settings.modulate == "flow" and profile.flow is None:
             raise InputError(f"--modulate flow: spray profile '{profile.name}' has no [flow] table (its regulator's "
                              "law); calibrate one with flow bursts (docs/calibration.md) or use --modulate speed")
-        layers = _plan_lsq(target, strokes, settings, progress, (profile.min_on_s, profile.min_off_s), profile.flow)
+        layers = _plan_lsq(target, strokes, settings, progress, (profile.min_on_s, profile.min_off_s), profile.flow,
+                           warm)
     else:
         canvas = np.zeros(target.intensity.shape, dtype=np.float32)
         layers = []

@@ -38,15 +38,25 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from multiprocessing import get_context
 
+import numpy as np
+
 from ..base import InputError, die_with_parent
 from .canvas import quality as measure
-from .planner import Plan, PlanSettings, plan, reference_raster, simulate
+from .planner import Plan, PlanSettings, Warm, free_dwell, plan, reference_raster, simulate
 from .spray import SprayProfile
 from .target import Target, _available_bytes, estimate_memory_bytes
 
 __all__ = ["AutoSettings", "Candidate", "Choice", "candidate_schedules", "choose_schedule", "pick", "validate_auto"]
 
 Progress = Callable[[str, float], None]
+
+
+# The weight search's warm start: each plan of a schedule after its first starts its free solve from the last
+# one's (the same paths, other weights) and runs a third of its iterations. Measured on the bounded 81/27/9
+# search at 800 mm (RMSE <= 1.12 x, over-paint <= 1.2 x, SSIM drop <= 0.03; --lsq-iterations 100), cold
+# against warm: cameraman 252 -> 233 s (8 -> 10 plans), 0.149 -> 0.145 of the raster's paint time; astronaut
+# 384 -> 280 s (12 plans), 0.161 -> 0.162; coins 120 -> 86 s (5 plans), 0.187 -> 0.185; all within the bounds.
+WARM_FRACTION = 0.34
 
 
 @dataclass(frozen=True)
@@ -63,6 +73,8 @@ class AutoSettings:
     schedules: tuple[tuple[float, ...], ...] | None = None  # None: geometric over range_mm, one per count
     max_plans: int = 12                           # weight search: plans per schedule at most
     ssim_drop: float | None = None                # largest SSIM drop allowed below the raster's
+    warm_fraction: float = WARM_FRACTION          # weight search: a schedule's plans after its first start from
+                                                  # the last one's free solve, for this fraction of its iterations
 
 
 @dataclass(frozen=True)
@@ -156,8 +168,9 @@ def candidate_schedules(range_mm: tuple[float, float], counts: tuple[int, ...]) 
     return out
 
 
-def _plan_one(target: Target, profile: SprayProfile, settings: PlanSettings) -> tuple[Plan, Candidate]:
-    p = plan(target, profile, settings)
+def _plan_one(target: Target, profile: SprayProfile, settings: PlanSettings,
+              warm: Warm | None = None) -> tuple[Plan, Candidate]:
+    p = plan(target, profile, settings, warm=warm)
     canvases = simulate(p)
     final = canvases[-1] if canvases else target.intensity * 0
     q = measure(final, target.intensity)
@@ -226,6 +239,8 @@ def search_weights(run: Callable[[PlanSettings], tuple[Plan, Candidate]], base: 
       plan is feasible or over-paint alone fails;
     - a feasible plan raises the time weight (by :data:`TIME_UP`, at most 4 times) until one is not;
     - after the first bracket, both steps are the last bracket's width instead;
+    - every plan after the schedule's first starts from the last one's free solve (``run`` does that:
+      :data:`WARM_FRACTION`);
     - a bracket (feasible, infeasible) is narrowed twice: where the RMSE reaches 90 % of the way to its
       bound, interpolated in log time weight, if the infeasible end breaks the RMSE bound (likewise the
       SSIM), else halved in
@@ -355,12 +370,18 @@ def _search_schedules(target: Target, profile: SprayProfile, settings: PlanSetti
                          "use --solver lsq --strategy layered")
     total = 1 + len(schedules) * auto.max_plans
     done = [0]
+    last: dict[tuple[float, ...], np.ndarray] = {}   # per schedule, the last plan's free solve
 
     def run(job: PlanSettings) -> tuple[Plan, Candidate]:
         if progress:
             progress(f"plan {done[0] + 1} ({'/'.join(f'{d:g}' for d in job.strokes_mm)} mm, time weight "
                      f"{job.time_weight:.3g}, over-paint weight {job.over_weight:g})", done[0] / total)
-        out = _plan_one(target, profile, job)
+        key = tuple(job.strokes_mm) if job.strategy == "layered" else ()
+        warm = Warm(last[key], auto.warm_fraction) if key in last and auto.warm_fraction < 1.0 else None
+        out = _plan_one(target, profile, job, warm)
+        dwell = free_dwell(out[0])
+        if key and dwell is not None:
+            last[key] = dwell
         done[0] += 1
         return out
 
