@@ -28,7 +28,8 @@ from __future__ import annotations
 from .canvas import TOLERANCE, Quality, convolve, deposit, gather, mm_to_px, quality, splat
 from .lsq import LsqSettings
 from .paths import Toolpath
-from .planner import (FLOW_PRESETS, MODULATIONS, SOLVERS, STRATEGIES, Layer, Plan, PlanSettings, flow_preset, plan,
+from .planner import (FLOW_PRESETS, MODULATIONS, SOLVERS, STRATEGIES, Layer, Plan, PlanSettings, Warm, flow_preset,
+                      free_dwell, plan,
                       reference_raster, simulate, validate_settings)
 from .schedule import AutoSettings, Candidate, Choice, choose_schedule, validate_auto
 from .spray import FlowLaw, SprayProfile, Stroke, known_profiles, load_profile, stroke_kernel
@@ -42,5 +43,5 @@ __all__ = [
     "Target", "Toolpath", "check_memory", "choose_schedule", "convolve", "deposit", "estimate_memory_bytes",
     "flow_preset", "gather", "known_profiles", "load_gray", "load_profile", "make_target", "mm_to_px", "plan", "plan_stations",
     "quality", "reference_raster", "simulate", "splat", "split_stations", "stitch", "stroke_kernel",
-    "validate_auto", "validate_settings",
+    "validate_auto", "validate_settings", "Warm", "free_dwell",
 ]
