@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -35,6 +36,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
+from paintcam.job import missing_sections
 
 TRIALS = int(os.environ.get("PAINTCAM_KILL_TRIALS", "20"))
 RUN_TRIALS = max(4, TRIALS // 5)
@@ -77,6 +80,17 @@ class Job:
                     self.temps.append(str(rel / n))
                 else:
                     self.files[str(rel / n)] = (Path(root) / n).read_bytes()
+        # report.html is a view of report.json, written just before it: whole, and with its one run-to-run
+        # figure (the compute time) left out, it is compared like the report
+        page = self.files.pop("report.html", None)
+        self.page: bytes | None = None
+        self.page_error: str | None = None
+        if page is None:
+            self.page_error = "no report.html"
+        elif not page.rstrip().endswith(b"</html>") or missing_sections(page.decode("utf-8", "replace")):
+            self.page_error = "report.html is not whole"
+        else:
+            self.page = re.sub(rb'<span class="timing">.*?</span>', b"", page, flags=re.S)
         raw = self.files.pop("report.json", None)
         if raw is None:
             self.report_error = "no report.json"
@@ -255,6 +269,7 @@ def test_kill_run(work):
         tally["orphans"] += orphans
         s = Job(cwd / "job")
         assert s.report_error is None, f"{where}: {s.report_error}"
+        assert s.page_error is None, f"{where}: {s.page_error}"
         stage = [name for name, r in reports.items() if r == s.report]
         assert stage, f"{where}: report.json is no stage's of A or B"
         for rel, data in s.others().items():
@@ -265,7 +280,8 @@ def test_kill_run(work):
         if stage[0] != "A":
             tally["report B"] += 1
             for rel in s.report["files"]:
-                assert rel == "report.json" or s.files[rel] == b.files[rel], f"{where}: {rel} older than report"
+                assert rel in ("report.json", "report.html") or s.files[rel] == b.files[rel], \
+                    f"{where}: {rel} older than report"
             for target in s.report.get("programs", {}):
                 assert programs[target] == "B", f"{where}: programs/{target} older than report.json"
             for entry in s.report.get("verify", {}).values():
@@ -277,7 +293,8 @@ def test_kill_run(work):
         moments.add(_timed(cwd, ["run", "pic.png", "-o", "job", *RUN_B])[0])
         s = Job(cwd / "job")
         _no_temporaries(s, where)
-        assert s.files == b.files and s.report == b.report, f"{where}: the next run differs from run B"
+        assert s.files == b.files and s.report == b.report and s.page == b.page, \
+            f"{where}: the next run differs from run B"
     print(f"\nrun kills: {RUN_TRIALS} trials over {duration:.2f} s (writing {writing}): {tally}")
     assert tally["orphans"] == 0, "worker processes outlived the killed run"
 
@@ -308,9 +325,13 @@ def test_kill_post(work):
         tally["orphans"] += orphans
         s = Job(job)
         assert s.report_error is None, f"{where}: {s.report_error}"
+        assert s.page_error is None, f"{where}: {s.page_error}"
         assert s.others() == base.others(), f"{where}: a file outside programs/ changed"
         rep = [v for v in (state, new) if refs[v].report == s.report]
         assert rep, f"{where}: report.json is neither version"
+        assert s.page in (refs[state].page, refs[new].page), f"{where}: report.html is neither version"
+        if rep[0] == new:
+            assert s.page == refs[new].page, f"{where}: report.json new, report.html old"
         programs = _check_programs(s, refs, where)
         if rep[0] == new:
             tally["report new"] += 1
@@ -321,7 +342,8 @@ def test_kill_post(work):
         moments.add(_timed(cwd, post[new])[0])
         s = Job(job)
         _no_temporaries(s, where)
-        assert s.files == refs[new].files and s.report == refs[new].report, f"{where}: the next post differs"
+        assert s.files == refs[new].files and s.report == refs[new].report and s.page == refs[new].page, \
+            f"{where}: the next post differs"
         state = new
     print(f"\npost kills: {TRIALS} trials over {duration:.2f} s (writing {writing}): {tally}")
     assert tally["orphans"] == 0

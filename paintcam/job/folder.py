@@ -7,6 +7,8 @@ command leaves no partial output.
 
 from __future__ import annotations
 
+import json
+
 import math
 import os
 import resource
@@ -108,14 +110,15 @@ def write_job(out_dir: str | Path, job: FinishedJob) -> dict[str, Any]:
 
 
 def write_report(job: Path, report: dict[str, Any]) -> None:
-    """``report.json``, then ``report.html`` from it and the folder's pictures (listed in ``files``)."""
+    """``report.html`` from ``report`` and the folder's pictures (listed in ``files``), then ``report.json``,
+    last (DESIGN.md §4: what the report lists is already there)."""
     from .html import write_report_html
 
     files = report.get("files")
     if isinstance(files, list) and "report.html" not in files:
         report["files"] = sorted([*files, "report.html"])
+    write_report_html(job, json.loads(json.dumps(report, default=str)))
     write_json(job / "report.json", report)
-    write_report_html(job)
 
 
 @dataclass(frozen=True)

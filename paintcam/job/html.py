@@ -326,10 +326,12 @@ def _summary(job: _Job) -> _Html:
     if "stations" in r:
         rows.append(("stations", f"{len(_list(r['stations']))} (each a job folder of its own in stations/)",
                      "the wall's plan"))
-    rows.append(("compute", (f"{_num(r.get('compute_s'), ',.1f', 's')} in all: planning "
-                             f"{_num(r.get('plan_compute_s'), ',.1f', 's')}, motion "
-                             f"{_num(ex.get('compute_s'), ',.1f', 's')}; peak memory "
-                             f"{_num(r.get('peak_rss_mb'), ',.0f', 'MB')}"), "measured (wall clock)"))
+    # the one figure that differs between two runs of the same job: marked, for whoever compares pages
+    rows.append(("compute", _tag("span", f"{_num(r.get('compute_s'), ',.1f', 's')} in all: planning "
+                                         f"{_num(r.get('plan_compute_s'), ',.1f', 's')}, motion "
+                                         f"{_num(ex.get('compute_s'), ',.1f', 's')}; peak memory "
+                                         f"{_num(r.get('peak_rss_mb'), ',.0f', 'MB')}", class_="timing"),
+                 "measured (wall clock)"))
     rows.append(("messages", _items(_list(r.get("messages"))), "paintcam plan"))
     return _facts(rows)
 
@@ -693,11 +695,12 @@ def _read_report(folder: Path) -> dict:
     return report
 
 
-def render_report_html(job_dir: str | Path) -> str:
-    """The text of ``report.html`` for the job folder ``job_dir`` (writes nothing). Raises
-    :class:`~paintcam.base.InputError` when the folder has no readable ``report.json``."""
+def render_report_html(job_dir: str | Path, report: dict | None = None) -> str:
+    """The text of ``report.html`` for the job folder ``job_dir`` (writes nothing): from ``report``, or the
+    folder's ``report.json`` without it. Raises :class:`~paintcam.base.InputError` when the folder has no
+    readable ``report.json`` (and no ``report`` is given)."""
     folder = Path(job_dir)
-    job = _Job(folder, _read_report(folder))
+    job = _Job(folder, _read_report(folder) if report is None else report)
     name = folder.resolve().name or str(folder)
     nav = _join(_tag("a", title, href=f"#{key}") for key, title, _ in _SECTIONS)
     body = _join(_Html(f'<section id="{key}">') + _tag("h2", title) + build(job) + _Html("</section>")
@@ -713,10 +716,12 @@ def render_report_html(job_dir: str | Path) -> str:
             f'<nav>{nav}</nav></header>\n<main>\n{body}\n</main>\n<script>{_SCRIPT}</script>\n</body>\n</html>\n')
 
 
-def write_report_html(job_dir: str | Path) -> Path:
-    """Write ``report.html`` into the job folder ``job_dir`` (atomically) from its ``report.json`` and
-    pictures; returns its path. Raises :class:`~paintcam.base.InputError` without a readable report.json."""
-    text = render_report_html(job_dir)
+def write_report_html(job_dir: str | Path, report: dict | None = None) -> Path:
+    """Write ``report.html`` into the job folder ``job_dir`` (atomically) from ``report`` (default: its
+    ``report.json``) and its pictures; returns its path. Raises :class:`~paintcam.base.InputError` without a
+    readable report.json. A job writes the page from the report it is about to write, before ``report.json``
+    (which is written last: :func:`paintcam.job.write_report`)."""
+    text = render_report_html(job_dir, report)
     return atomic_write_bytes(Path(job_dir) / "report.html", text.encode("utf-8"))
 
 
