@@ -73,7 +73,7 @@ class AutoSettings:
     schedules: tuple[tuple[float, ...], ...] | None = None  # None: geometric over range_mm, one per count
     max_plans: int = 12                           # weight search: plans per schedule at most
     ssim_drop: float | None = None                # largest SSIM drop allowed below the raster's
-    warm_fraction: float = WARM_FRACTION          # a schedule's plans after its first (other weights) start from
+    warm_fraction: float = WARM_FRACTION          # weight search: a schedule's plans after its first start from
                                                   # the last one's free solve, for this fraction of its iterations
 
 
@@ -343,14 +343,8 @@ def choose_schedule(target: Target, profile: SprayProfile, settings: PlanSetting
     if progress:
         progress(f"planning {len(jobs) - 1} schedules and the raster", 0.0)
     if workers == 1:
-        last: dict[tuple[float, ...], np.ndarray] = {}   # per schedule, the last plan's free solve
         for i, job in enumerate(jobs):
-            key = tuple(job.strokes_mm) if job.strategy == "layered" else ()
-            warm = Warm(last[key], auto.warm_fraction) if key in last and auto.warm_fraction < 1.0 else None
-            results[i] = _plan_one(target, profile, job, warm)
-            dwell = free_dwell(results[i][0])
-            if key and dwell is not None:
-                last[key] = dwell
+            results[i] = _plan_one(target, profile, job)
             if progress:
                 progress(f"{len(results)}/{len(jobs)} planned", len(results) / len(jobs))
     else:
