@@ -196,6 +196,10 @@ _PLAN_OPTIONS = [
     click.option("--loop-iterations", type=int, default=None,
                   help="Re-timings of the motion so that the executed canvas matches the plan (0: open loop). "
                        f"[default: the cell's painting.loop_iterations, else {MotionSettings.loop_iterations}]"),
+    click.option("--loop-time-weight", type=float, default=MotionSettings.loop_time_weight, show_default=True,
+                  help="Speed mode: the loop's price of a second of spray, in mm^2 of squared intensity error "
+                       "against the plan's canvas. Higher runs faster and follows the plan less closely; 0 "
+                       "matches the canvas alone (slower: 1.1 x the default's time on the paper case, 1.2 x 0.01's)."),
     click.option("--station-width-mm", type=float, default=None,
                   help="A wall wider than the machine's reach (a robot on a rail or a lift): split it into "
                        "stations at most this wide, in mm, each planned, moved, checked and posted as a job of "
@@ -220,7 +224,8 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
                     vmax_mm_s: float, strategy: str, solver: str, max_passes: int | None, time_weight: float,
                     over_weight: float, lsq_iterations: int, valve_delay_s: float, modulate: str,
                     loop_iterations: int | None, station_width_mm: float | None, station_overlap_mm: float | None,
-                    no_motion: bool = False, **rest) -> dict:
+                    no_motion: bool = False, loop_time_weight: float = MotionSettings.loop_time_weight,
+                    **rest) -> dict:
     """The keyword arguments of :func:`paintcam.job.plan_job` from the plan options."""
     from .job import MotionOptions, StationOptions
     from .plan import AutoSettings
@@ -261,7 +266,8 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
     settings = PlanSettings(strokes_mm=strokes, vmax_mm_s=vmax_mm_s, strategy=strategy,
                             solver=solver, max_passes=max_passes, time_weight=time_weight, over_weight=over_weight,
                             lsq_iterations=lsq_iterations, modulate=modulate)
-    return dict(settings=settings, auto=auto, motion=MotionOptions(not no_motion, valve_delay_s, loop_iterations),
+    return dict(settings=settings, auto=auto, motion=MotionOptions(not no_motion, valve_delay_s, loop_iterations,
+                                                                loop_time_weight),
                 stations=stations, **rest)
 
 

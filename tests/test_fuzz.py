@@ -462,7 +462,7 @@ NUMBERS = st.one_of(st.sampled_from(["0", "-1", "nan", "inf", "-inf", "1e308", "
 OPTIONS = {
     "--width-mm": NUMBERS, "--px-per-mm": NUMBERS, "--vmax-mm-s": NUMBERS, "--quality": NUMBERS,
     "--time-weight": NUMBERS, "--over-weight": NUMBERS, "--lsq-iterations": NUMBERS, "--max-passes": NUMBERS,
-    "--valve-delay-s": NUMBERS, "--loop-iterations": NUMBERS, "--station-width-mm": NUMBERS,
+    "--valve-delay-s": NUMBERS, "--loop-iterations": NUMBERS, "--loop-time-weight": NUMBERS, "--station-width-mm": NUMBERS,
     "--strokes-mm": st.one_of(NUMBERS, st.sampled_from(["12,4", "4,12", "12,,4", "auto", "12;4", "0,4", "1e9,4",
                                                         "nan,4", "12,4,2,1,0.5", "-12,4"])),
     "--solver": st.sampled_from(["lsq", "paper", "LSQ", ""]),

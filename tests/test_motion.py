@@ -105,6 +105,29 @@ def test_closing_the_loop_matches_the_planned_canvas(rng):
     assert f["time_s"] > f["instant_time_s"]
 
 
+def test_the_loops_price_of_time_runs_faster_at_the_same_quality():
+    """Speed mode on a real picture (cameraman 200 mm wide, 27/9 mm): without a price of time the loop moves
+    paint into the slow 9 mm layer. Measured: spray 897 -> 757 s, RMSE against the target 0.0893 -> 0.0890,
+    against the plan 0.0083 -> 0.0095."""
+    import cv2
+
+    from paintcam.plan import load_profile, make_target, plan, simulate
+    from paintcam.plan.canvas import quality
+
+    gray = cv2.imread(str(ROOT / "samples" / "cameraman.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+    target = make_target(gray, 200.0, 1.0)
+    p = plan(target, load_profile("paper-2015"), PlanSettings(strokes_mm=(27.0, 9.0)))
+    runs = {lt: execute(p, M.MotionSettings(loop_iterations=4, loop_time_weight=lt)) for lt in (0.0, 0.01)}
+    free, priced = runs[0.0], runs[0.01]
+    assert priced.figures["loop_time_weight"] == 0.01
+    assert priced.figures["spray_time_s"] < 0.92 * free.figures["spray_time_s"]
+    assert quality(priced.canvas, target.intensity).rmse <= 1.005 * quality(free.canvas, target.intensity).rmse
+    assert priced.figures["rmse_vs_plan"] < 1.3 * free.figures["rmse_vs_plan"]
+    # neither strays from the plan by more than a fifth of the plan's own error against the target
+    plan_rmse = quality(simulate(p)[-1], target.intensity).rmse
+    assert max(r.figures["rmse_vs_plan"] for r in runs.values()) < 0.2 * plan_rmse
+
+
 def test_ik_is_exact_on_reachable_points_and_reports_unreachable_ones(rng):
     from dataclasses import replace
 

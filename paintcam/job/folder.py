@@ -128,6 +128,7 @@ class MotionOptions:
     enabled: bool = True
     valve_delay_s: float = 0.0
     loop_iterations: int | None = None   # None: the cell's painting.loop_iterations, else MotionSettings' default
+    loop_time_weight: float = MotionSettings.loop_time_weight   # speed mode: the loop's price of a second of spray
 
 
 @dataclass(frozen=True)
@@ -178,6 +179,9 @@ def _load_cell(cell: str | Path | None, motion: MotionOptions):
 
     if not (math.isfinite(motion.valve_delay_s) and motion.valve_delay_s >= 0):
         raise InputError(f"--valve-delay-s must be a finite number >= 0, not {motion.valve_delay_s!r}")
+    if not (isinstance(motion.loop_time_weight, (int, float)) and 0 <= motion.loop_time_weight <= 1000):
+        raise InputError(f"--loop-time-weight must be a number from 0 to 1000 (mm^2 per s), "
+                         f"not {motion.loop_time_weight!r}")
     if motion.loop_iterations is not None and motion.loop_iterations < 0:
         raise InputError(f"--loop-iterations must be >= 0, not {motion.loop_iterations}")
     if not motion.enabled:
@@ -195,6 +199,7 @@ def _execute(result: Plan, cell, motion: MotionOptions, progress: Progress | Non
         iterations = cell.loop_iterations if cell.loop_iterations is not None else MotionSettings.loop_iterations
     ms = MotionSettings(limits=cell.limits, valve_on_delay_s=motion.valve_delay_s,
                         valve_off_delay_s=motion.valve_delay_s, loop_iterations=iterations, flow=result.flow_law,
+                        loop_time_weight=motion.loop_time_weight,
                         bounds_mm=cell.travel_mm if cell.kind == "gantry" else cell.envelope_mm)
     t0 = time.perf_counter()
     ex = execute(result, ms, loop=iterations > 0, progress=progress)

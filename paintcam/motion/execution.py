@@ -8,9 +8,19 @@ the planned dwell. The loop re-times the same route so that the executed canvas 
 - a point's executed dwell is ``D q + B b + e``: half of each painting segment beside it at its window's
   pace, its burst, and ``e`` >= 0, the extra time the knots' speed changes cost (measured on the last
   trajectory, then held fixed);
-- ``q`` and ``b`` minimise ``|sum_layers A (D q + B b + e) - planned canvas|^2`` (L-BFGS-B with bounds; ``A``
-  the layer's deposit operator), the route is re-timed, ``e`` re-measured, and so on. The best iterate is
-  kept.
+- ``q`` and ``b`` minimise ``1/2 |sum_layers A (D q + B b + e) - planned canvas|^2 a + lambda sum (D q + B b + e)``
+  (L-BFGS-B with bounds; ``A`` the layer's deposit operator, ``a`` a pixel's area in mm^2, ``lambda``
+  ``MotionSettings.loop_time_weight`` in mm^2 per second of spray), the route is re-timed, ``e``
+  re-measured, and so on. The best iterate is kept.
+
+The price of time is there because the misfit alone does not fix the paces: a fine stroke's paint can stand
+in for a coarse one's, and from the slow start (every window at its slowest point) the misfit alone moved
+paint into the fine layers, which paint slowest. On the paper case (speed mode, the default gantry) the
+loop without it laid 1.54 x the plan's paint in the 9 mm layer and ran 8,573 s for the plan's 5,761 s; at
+``lambda`` 0.003 (the default) / 0.01 it runs 7,673 / 6,935 s, 0.0066 / 0.0075 from the plan's canvas
+(0.0063 without) and 0.0510 from the target either way (0.0512 without). On coins, moon and rocket the
+same: 10-13 / 19-21 % less time, as good or better against the target, over-paint up to 0.9 / 2.7 points
+more. docs/motion.md has the table.
 """
 
 from __future__ import annotations
@@ -165,6 +175,10 @@ def execute(plan: Plan, settings: MotionSettings = MotionSettings(), loop: bool 
             col = 1.0 / op.column_scale(ones)
             norms += [d.T @ col, b.T @ col]
         scale = 1.0 / np.maximum(np.concatenate(norms), 1e-12)
+        # the price of spray time: d(sum of dwells)/dx is each column's sum
+        area = 1.0 / (ppm * ppm)
+        lam = settings.loop_time_weight
+        price = lam * np.concatenate([np.asarray(m.sum(axis=0)).ravel() for d, b, _, _ in mats for m in (d, b)])
         for it in range(settings.loop_iterations):
             if progress:
                 progress(f"closing the loop, iteration {it + 1}", it / settings.loop_iterations)
@@ -172,18 +186,18 @@ def execute(plan: Plan, settings: MotionSettings = MotionSettings(), loop: bool 
             def objective(z: np.ndarray, excess=excess) -> tuple[float, np.ndarray]:
                 parts = _split(z * scale, cuts)
                 canvas = np.zeros(plan.shape, dtype=np.float64)
-                dwells = []
+                spray = 0.0
                 for op, (d, b, _, _), q, bb, e in zip(ops, mats, parts[0], parts[1], excess):
                     t = d @ q + b @ bb + e
-                    dwells.append(t)
+                    spray += float(np.sum(t))
                     canvas += op.apply(t)
                 res = canvas - target
                 grads = []
                 for op, (d, b, _, _) in zip(ops, mats):
-                    g = op.adjoint(res)
+                    g = op.adjoint(res) * area
                     grads += [d.T @ g, b.T @ g]
-                grad = np.concatenate(_interleave(grads)) * scale
-                return 0.5 * float(np.sum(res * res)), grad
+                grad = (np.concatenate(_interleave(grads)) + price) * scale
+                return 0.5 * area * float(np.sum(res * res)) + lam * spray, grad
 
             z0 = x / scale
             sol = minimize(objective, z0, jac=True, method="L-BFGS-B",
@@ -213,6 +227,7 @@ def execute(plan: Plan, settings: MotionSettings = MotionSettings(), loop: bool 
         "rmse_vs_plan_open_loop": open_rmse,
         "modulate": "flow" if flowing else "speed",
         "loop_rmse": history,
+        "loop_time_weight": settings.loop_time_weight,
         "instant_time_s": sum(la.pass_time_s for la in layers) + travel_mm / plan.settings.vmax_mm_s,
         "sample_dt_s": settings.sample_dt_s,
         "moves": {name: int(sum(int(np.sum(lm.kind == k)) for lm in motion.layers)) for k, name in enumerate(KIND_NAMES)},

@@ -119,6 +119,8 @@ class MotionSettings:
                                                                # cell's travel or envelope, canvas frame)
     loop_iterations: int = 6         # closing the loop: re-timings of the route ...
     loop_maxiter: int = 20           # ... each with this many L-BFGS-B iterations
+    loop_time_weight: float = 0.003  # ... at this price of a second of spray (mm^2 of squared intensity error
+                                     # against the plan's canvas; paintcam.motion.execution's note)
 
     def check(self) -> None:
         validate_limits(self.limits)
@@ -126,7 +128,7 @@ class MotionSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise InputError(f"motion: {name} must be positive, not {v!r}")
-        for name in ("valve_on_delay_s", "valve_off_delay_s", "clearance_mm"):
+        for name in ("valve_on_delay_s", "valve_off_delay_s", "clearance_mm", "loop_time_weight"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"motion: {name} must be >= 0, not {v!r}")
