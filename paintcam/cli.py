@@ -205,6 +205,13 @@ _PLAN_OPTIONS = [
                        "stations at most this wide, in mm, each planned, moved, checked and posted as a job of "
                        "its own under JOB/stations/NN/ (in its own frame: x from the station's left edge). "
                        "[default: one piece]"),
+    click.option("--start-canvas", type=click.Path(path_type=Path, dir_okay=False), default=None,
+                  help="Plan on a measured wall: the measured.npz of paintcam measure (the paint already there, "
+                       "on this job's canvas grid). The plan paints what is missing, max(target - measured, 0), "
+                       "never more where the wall already has enough."),
+    click.option("--from-layer", type=int, default=None,
+                  help="With --start-canvas: the first of --strokes-mm to plan (1-based), e.g. 2 when the photo "
+                       "was taken after the first layer. [default: 1]"),
     click.option("--station-overlap-mm", type=float, default=None,
                   help="With --station-width-mm: how far neighbouring stations overlap, in mm; the seam is "
                        f"blended across it. Less than the station width. [default: {DEFAULT_OVERLAP_MM:g}]"),
@@ -225,10 +232,21 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
                     over_weight: float, lsq_iterations: int, valve_delay_s: float, modulate: str,
                     loop_iterations: int | None, station_width_mm: float | None, station_overlap_mm: float | None,
                     no_motion: bool = False, loop_time_weight: float = MotionSettings.loop_time_weight,
-                    **rest) -> dict:
+                    start_canvas: Path | None = None, from_layer: int | None = None, **rest) -> dict:
     """The keyword arguments of :func:`paintcam.job.plan_job` from the plan options."""
-    from .job import MotionOptions, StationOptions
+    from .job import MotionOptions, StartCanvas, StationOptions
+    from .measure import read_measured
     from .plan import AutoSettings
+
+    start = None
+    if start_canvas is not None:
+        intensity, ppm = read_measured(start_canvas)
+        if "px_per_mm" in rest and abs(ppm - rest["px_per_mm"]) > 1e-9:
+            raise click.BadParameter(f"{start_canvas} was measured at {ppm:g} px/mm; plan at the same --px-per-mm",
+                                     param_hint="'--start-canvas'")
+        start = StartCanvas(intensity, 1 if from_layer is None else from_layer, str(start_canvas))
+    elif from_layer is not None:
+        raise click.BadParameter("needs --start-canvas (the measured wall to start from)", param_hint="'--from-layer'")
 
     stations = None
     if station_width_mm is not None:
@@ -268,7 +286,7 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
                             lsq_iterations=lsq_iterations, modulate=modulate)
     return dict(settings=settings, auto=auto, motion=MotionOptions(not no_motion, valve_delay_s, loop_iterations,
                                                                 loop_time_weight),
-                stations=stations, **rest)
+                stations=stations, start=start, **rest)
 
 
 @cli.command("plan")
@@ -299,6 +317,8 @@ def plan_cmd(image: Path, out_dir: Path, quiet: bool, force: bool, **options) ->
     _cell_warning(report)
     if not quiet:
         (summaries.wall_summary if "stations" in report else summaries.plan_summary)(report, out_dir)
+        if "closed_loop" in report:
+            summaries.closed_loop_line(report)
 
 
 _TARGET_HELP = ("Target: gcode (LinuxCNC .ngc), abb_rapid (.mod), kuka_krl (.src + .dat), ur_script (.script), "
@@ -406,7 +426,7 @@ def verify_cmd(programs: tuple[Path, ...], job_dir: Path, quiet: bool) -> None:
 
 def _run(image: Path, out_dir: Path, targets: list[str], post_dir: Path | None, name: str | None, quiet: bool,
          options: dict, accept_findings: bool = False) -> None:
-    from .job import plan_job, post_job, verify_job
+    from .job import plan_job
 
     kwargs = _plan_arguments(**options)
     with _Bar("plan", quiet) as bar:
@@ -415,6 +435,14 @@ def _run(image: Path, out_dir: Path, targets: list[str], post_dir: Path | None, 
     if "stations" in report:
         _run_stations(report, out_dir, targets, post_dir, name, quiet, accept_findings)
         return
+    _post_and_verify(report, out_dir, targets, post_dir, name, quiet, accept_findings)
+
+
+def _post_and_verify(report: dict, out_dir: Path, targets: list[str], post_dir: Path | None, name: str | None,
+                     quiet: bool, accept_findings: bool = False) -> None:
+    """paintcam run's programs for every target and their dry run, after the plan; exits 1 if one fails."""
+    from .job import post_job, verify_job
+
     with _Bar("post", quiet) as bar:
         programs = post_job(out_dir, targets, post_dir, name, progress=bar, accept_findings=accept_findings)
     _warn(programs)
@@ -527,6 +555,122 @@ def calibrate_cmd(manifest: Path, out_dir: Path, quiet: bool) -> None:
         _say(f"paintcam: warning: {msg}")
     if not quiet:
         summaries.calibration_summary(report, out_dir)
+
+
+@cli.command("markers")
+@click.argument("job_dir", type=click.Path(path_type=Path, file_okay=False))
+@click.option("-o", "--out", "out_dir", required=True, type=_OutPath(path_type=Path),
+              help="Folder to write the printable markers and the placement sheet into.")
+@click.option("--size-mm", type=float, default=None,
+              help="The markers' side in mm (the black square). [default: 6 % of the canvas's shorter edge, 20-100]")
+@click.option("--gap-mm", type=float, default=None,
+              help="Their clearance from the picture's edge in mm. [default: 2 % of the shorter edge, at least 10 "
+                   "and at least the finest stroke's diameter]")
+@click.option("--dpi", type=float, default=300.0, show_default=True,
+              help="Print resolution of the marker PNGs (dots per inch); print them at 100 %.")
+def markers_cmd(job_dir: Path, out_dir: Path, size_mm: float | None, gap_mm: float | None, dpi: float) -> None:
+    """Printable ArUco markers for the wall of the job in JOB_DIR, and where each goes.
+
+    Writes marker-<id>.png (print at 100 %, at --dpi), sheet.png and sheet.txt (each marker's centre in
+    canvas mm: origin at the picture's bottom-left corner, +X right, +Y up; all outside the painted area)
+    and markers.json. The layout is also kept as JOB_DIR/markers.json, which paintcam measure reads.
+    The sheet also shows the step wedge: eight spot bursts of the finest stroke in the bottom margin, which
+    photometry needs (their positions in mm and dwells in s).
+    """
+    from .job import markers_job
+
+    _check_out_dir(out_dir, contents=False)
+    out = markers_job(job_dir, out_dir, size_mm, gap_mm, dpi)
+    click.echo(f"{len(out['layout']['markers'])} markers and the sheet in {out_dir}; layout kept in {out['job_layout']}")
+
+
+_PHOTO_OPTIONS = [
+    click.option("--bare-photo", type=click.Path(path_type=Path, dir_okay=False), default=None,
+                 help="A photo of the bare wall with the markers, from the same place and light: the flat field. "
+                      "[default: a smooth field fitted to the unpainted margin]"),
+    click.option("--bound-mm", type=float, default=0.5, show_default=True,
+                 help="The largest marker residual (mm) the registration accepts; a photo above it is refused, "
+                      "naming the markers that do not fit."),
+]
+
+
+def _photo_options(f):
+    for option in reversed(_PHOTO_OPTIONS):
+        f = option(f)
+    return f
+
+
+@cli.command("measure")
+@click.argument("photo", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--job", "job_dir", required=True, type=click.Path(path_type=Path, file_okay=False),
+              help="The job whose wall the photo shows (its canvas, plan and markers).")
+@click.option("-o", "--out", "out", required=True, type=_OutPath(path_type=Path),
+              help="The measured canvas to write (.npz); a picture of it is written beside it (.png).")
+@click.option("--after-layer", type=int, default=None,
+              help="The photo was taken after this layer (1-based) [default: after the last].")
+@_photo_options
+def measure_cmd(photo: Path, job_dir: Path, out: Path, after_layer: int | None, bare_photo: Path | None,
+                bound_mm: float) -> None:
+    """Measure the paint on the wall from PHOTO (JPEG or PNG, sRGB): find the ArUco markers, register the
+    photo to the canvas (a homography and a radial lens term; the residual in mm), correct the light, turn
+    grey levels into paint intensity (0 bare wall, 1 saturated) with the step wedge, and compare with the
+    plan: how far the gun was from its calibration (dose and sigma factors, offset in mm).
+
+    The result is on the job's canvas grid (its px/mm), for paintcam plan --start-canvas and touchup.
+    """
+    from .job import measure_job
+
+    if not (bound_mm > 0 and bound_mm < 100):
+        raise click.BadParameter(f"must be a positive number of mm, not {bound_mm:g}", param_hint="'--bound-mm'")
+    fig = measure_job(photo, job_dir, out, bare_photo, bound_mm, after_layer)
+    summaries.measure_summary(fig, out)
+
+
+@cli.command("touchup")
+@click.argument("job_dir", type=click.Path(path_type=Path, file_okay=False))
+@click.option("--photo", required=True, type=click.Path(path_type=Path, dir_okay=False),
+              help="A photo of the painted wall with its markers (paintcam markers).")
+@click.option("-o", "--out", "out_dir", required=True, type=_OutPath(path_type=Path),
+              help="The touch-up's job folder: new, empty, or a previous job's.")
+@click.option("--layers", type=int, default=1, show_default=True,
+              help="Touch up with the job's last this many strokes (1: the finest).")
+@click.option("--from-layer", type=int, default=None,
+              help="The photo was taken before this layer of the job (1-based, at least 2): re-plan the job's "
+                   "layers from it on, on the measured wall.")
+@click.option("--no-correct", is_flag=True,
+              help="Plan with the calibrated spray profile, not the one corrected by the fitted dose and sigma.")
+@click.option("--update-profile", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Also write the corrected spray profile (.toml) here, for later jobs with this gun.")
+@_photo_options
+@click.option("-t", "--targets", "targets", multiple=True, default=("all",), show_default=True, help=_TARGET_HELP)
+@click.option("--no-post", is_flag=True, help="Plan and move only: no programs and no dry run.")
+@_FORCE
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
+def touchup_cmd(job_dir: Path, photo: Path, out_dir: Path, layers: int, from_layer: int | None, no_correct: bool,
+                update_profile: Path | None, bare_photo: Path | None, bound_mm: float, targets: tuple[str, ...],
+                no_post: bool, force: bool, quiet: bool) -> None:
+    """Photograph, measure, touch up: plan what the wall in PHOTO still misses, max(target - measured, 0),
+    with the job's finest stroke (or --layers, or every layer from --from-layer), never adding paint where
+    the wall already has enough; then motion, programs and the dry run as paintcam run does.
+
+    The new job's report.json has closed_loop (the measured and the predicted wall against the whole target)
+    and measurement (the registration residual in mm, the wedge's fit, the gun's dose and sigma factors).
+    """
+    from .job import touchup_job
+
+    _check_out_dir(out_dir, force)
+    if not (bound_mm > 0 and bound_mm < 100):
+        raise click.BadParameter(f"must be a positive number of mm, not {bound_mm:g}", param_hint="'--bound-mm'")
+    with _Bar("touch-up", quiet) as bar:
+        report = touchup_job(job_dir, photo, out_dir, bare_photo, layers, from_layer, bound_mm, not no_correct,
+                             update_profile, progress=bar)
+    _cell_warning(report)
+    if not quiet:
+        summaries.touchup_summary(report, out_dir)
+    if not no_post and report.get("cell"):
+        _post_and_verify(report, out_dir, _split_targets(targets), None, None, quiet)
+    elif not no_post:
+        _say("paintcam: note: no programs: the job was planned without the motion stage (--no-motion)")
 
 
 def _say(line: str) -> None:

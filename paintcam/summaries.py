@@ -8,7 +8,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-__all__ = ["calibration_summary", "plan_summary", "programs_table", "run_summary", "run_wall_summary", "verify_table",
+__all__ = ["calibration_summary", "closed_loop_line", "measure_summary", "plan_summary", "touchup_summary", "programs_table", "run_summary", "run_wall_summary", "verify_table",
            "wall_summary"]
 
 
@@ -258,3 +258,40 @@ def _breakdown_line(t: dict) -> str:
             f"links {t['link_s']:,.0f} s, approach and retract {t['approach_s'] + t['retract_s']:,.0f} s, travel "
             f"{t['travel_s']:,.0f} s; the machine {t['dynamics_s']:+,.0f} s against the plan's "
             f"{t['plan_lines_s']:,.0f} s along the lines")
+
+
+def closed_loop_line(report: dict) -> None:
+    """A plan on a measured wall: the measured and the predicted wall against the whole target."""
+    cl = report["closed_loop"]
+    m, p = cl["measured"], cl["predicted"]
+    _console().print(f"on the measured wall: RMSE {m['rmse']:.4f} -> {p['rmse']:.4f} predicted, over-paint "
+                     f"{100 * m['overpaint_fraction']:.2f} % -> {100 * p['overpaint_fraction']:.2f} % "
+                     f"(against the whole target); see closed_loop.png")
+
+
+def _gun_line(fig: dict) -> str:
+    g = fig["gun"]
+    return (f"gun against its calibration: dose x {g['dose_factor']:.3f}, sigma x {g['sigma_factor']:.3f}, offset "
+            f"({g['offset_mm'][0]:.2f}, {g['offset_mm'][1]:.2f}) mm (measured vs planned RMSE {g['rmse_calibrated']:.4f}"
+            f" -> {g['rmse_fitted']:.4f} with the fitted gun)")
+
+
+def measure_summary(fig: dict, out: Path) -> None:
+    """paintcam measure: the registration, the photometry and the gun."""
+    console = _console()
+    r, w = fig["registration"], fig["wedge"]
+    console.print(f"registration: {len(r['found'])} markers, residual mean {r['mean_mm']:.3f} mm, max "
+                  f"{r['max_mm']:.3f} mm")
+    console.print(f"wedge: dose x {w['dose_factor']:.3f}, sigma x {w['sigma_factor']:.3f}, residual of the linear model "
+                  f"{w['rms_residual']:.4f}")
+    console.print(_gun_line(fig))
+    console.print(f"wrote {out} and {out.with_suffix('.png')}")
+
+
+def touchup_summary(report: dict, out_dir: Path) -> None:
+    """paintcam touchup: the measurement, the plan, and the predicted wall."""
+    console = _console()
+    fig = report["measurement"]
+    console.print(_gun_line(fig))
+    plan_summary(report, out_dir)
+    closed_loop_line(report)

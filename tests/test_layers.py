@@ -74,7 +74,7 @@ def _cycles(package: str) -> list[list[str]]:
 def test_every_contract_is_kept_on_this_tree():
     code, out = _lint(ROOT)
     assert code == 0, out
-    assert "10 kept, 0 broken" in out, out
+    assert "12 kept, 0 broken" in out, out
 
 
 def _cycles_in(cwd: Path) -> list[list[str]]:
@@ -101,6 +101,10 @@ PLANTS = [
      "paintcam.job.report -> paintcam.motion.cell"),
     ("calibrate/fit.py", "from ..motion import load_cell", "calibrate uses only the plan stage and the ground floor",
      "paintcam.calibrate.fit -> paintcam.motion"),
+    ("measure/gun.py", "from ..motion import load_cell", "measure uses only the plan stage and the ground floor",
+     "paintcam.measure.gun -> paintcam.motion"),
+    ("job/closedloop.py", "from ..measure.gun import fit_gun", "Faces: measure's modules are imported only inside measure",
+     "paintcam.job.closedloop -> paintcam.measure.gun"),
     ("plan/canvas.py", "from .planner import Plan", "No import circles between the sibling modules",
      ".canvas -> .planner"),
 ]

@@ -58,6 +58,8 @@ class FinishedJob:
     report: dict[str, Any]             # report.json without files, compute_s, plan_compute_s, peak_rss_mb
     executed: _Executed | None         # the motion stage and the cell's checks (None: --no-motion)
     compute_s: float                   # spent on this job so far (s)
+    # a plan on a measured wall: (whole target, measured canvas, predicted canvas), drawn as closed_loop.png
+    closed_loop: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 def finish_job(result: Plan, target: Target, cell: Any, motion: MotionOptions,
@@ -90,6 +92,12 @@ def write_job(out_dir: str | Path, job: FinishedJob) -> dict[str, Any]:
     if job.executed is not None:
         names, report["timelapse"] = _write_motion_files(out, job.plan, job.executed)
         files += names
+    if job.closed_loop is not None:
+        from . import plots
+
+        whole, measured, predicted = job.closed_loop
+        write_figure(out / "closed_loop.png", plots.closed_loop_figure(job.plan, whole, measured, job.target, predicted))
+        files.append("closed_loop.png")
     sch = report.get("schedule")
     if sch is not None:
         from . import plots

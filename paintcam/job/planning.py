@@ -7,24 +7,34 @@ stage has succeeded, and every file is written atomically, so a failed command l
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..base import read_image
+import numpy as np
+
+from ..base import InputError, read_image
 from ..plan import (
+    TOLERANCE,
     AutoSettings,
+    SprayProfile,
+    Target,
     PlanSettings,
     choose_schedule,
     load_gray,
     load_profile,
     make_target,
+    missing,
     plan,
+    quality,
     reference_raster,
     validate_auto,
     validate_settings,
 )
 from .folder import (
+    FinishedJob,
     MotionOptions,
     Progress,
     _baseline,
@@ -36,14 +46,70 @@ from .folder import (
 )
 from .wall import StationOptions, plan_wall, validate_stations
 
-__all__ = ["plan_job"]
+__all__ = ["StartCanvas", "plan_job", "plan_target_job"]
+
+
+@dataclass(frozen=True)
+class StartCanvas:
+    """A measured wall to plan on: the intensity already there (float32, canvas frame, row 0 at the bottom,
+    on the job's grid), the first layer to plan (1-based, of the job's strokes), and where it came from."""
+
+    intensity: np.ndarray
+    from_layer: int = 1
+    source: str = ""
+
+
+def _residual(target: Target, start: StartCanvas, settings: PlanSettings,
+              auto: AutoSettings | None) -> tuple[Target, PlanSettings]:
+    """The target of a plan on ``start``: what is still missing, and the strokes from ``from_layer`` on."""
+    where = f"--start-canvas {start.source}".strip()
+    if auto is not None:
+        raise InputError(f"{where}: give the strokes (--strokes-mm), not a search, for a plan on a measured canvas")
+    if start.intensity.shape != target.intensity.shape:
+        h, w = target.intensity.shape
+        sh, sw = start.intensity.shape[:2]
+        raise InputError(f"{where}: the measured canvas is {sw}x{sh} px, the picture's canvas {w}x{h} px; measure "
+                         "with the same --width-mm and --px-per-mm")
+    n = len(settings.strokes_mm)
+    if not 1 <= start.from_layer <= n:
+        raise InputError(f"--from-layer {start.from_layer}: must be 1-{n} (the strokes {settings.strokes_mm})")
+    measured = np.asarray(start.intensity, np.float32)
+    unknown = ~np.isfinite(measured)
+    if unknown.mean() > 0.001:
+        raise InputError(f"{where}: {100 * unknown.mean():.1f} % of the canvas was not in the photo; photograph "
+                         "the whole picture")
+    strokes = settings.strokes_mm[start.from_layer - 1:]
+    return missing(target, np.where(unknown, 0.0, measured)), dataclasses.replace(settings, strokes_mm=strokes)
+
+
+def _with_closed_loop(job: FinishedJob, original: Target, start: StartCanvas) -> FinishedJob:
+    """``job`` with the report's ``closed_loop``: the measured wall and the predicted one (measured plus the
+    plan, clamped at saturation) against the whole target."""
+    measured = np.clip(np.nan_to_num(start.intensity, nan=0.0), 0.0, 1.0).astype(np.float32)
+    added = job.canvases[-1] if job.canvases else np.zeros_like(measured)
+    predicted = np.minimum(measured + added, 1.0)
+    at_target = measured >= original.intensity + TOLERANCE
+    report = dict(job.report)
+    report["closed_loop"] = {
+        "start_canvas": start.source, "from_layer": start.from_layer,
+        "measured": quality(measured, original.intensity).as_dict(),
+        "predicted": quality(predicted, original.intensity).as_dict(),
+        "added_where_already_at_target": {
+            "pixels": int(at_target.sum()),
+            "mean": float(added[at_target].mean()) if at_target.any() else 0.0,
+            "max": float(added[at_target].max()) if at_target.any() else 0.0},
+        "note": "target.png and the report's quality are the missing part the plan paints; 'predicted' is the "
+                "measured wall plus the plan's simulated paint, against the whole target",
+    }
+    return dataclasses.replace(job, report=report, closed_loop=(original.intensity, measured, predicted))
 
 
 def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | None = None,
              spray: str = "paper-2015", width_mm: float | None = None, px_per_mm: float = 1.0,
              compare_raster: bool = False, progress: Progress | None = None,
              auto: AutoSettings | None = None, cell: str | Path | None = None,
-             motion: MotionOptions | None = None, stations: StationOptions | None = None) -> dict[str, Any]:
+             motion: MotionOptions | None = None, stations: StationOptions | None = None,
+             start: StartCanvas | None = None) -> dict[str, Any]:
     """``paintcam plan``: image -> plan, simulated canvas, pictures and report in ``out_dir``.
 
     ``width_mm``: canvas width (default: one mm per image pixel); ``px_per_mm``: canvas grid density.
@@ -52,6 +118,7 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
     loop options of the motion stage (None: the defaults; ``MotionOptions(enabled=False)`` skips it).
     ``stations``: split the wall into overlapping stations, each a job of its own under
     ``out_dir/stations/NN/`` (:func:`paintcam.job.wall.plan_wall`); None: one piece.
+    ``start``: plan what a measured canvas still misses (:class:`StartCanvas`, :func:`plan_target_job`).
     Returns the report (also written as ``report.json``).
     """
     started = time.perf_counter()
@@ -73,9 +140,29 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
     picture = read_image(image)  # checked: size before decoding, finite pixels, EXIF orientation
     gray = load_gray(picture)
     target = make_target(gray, float(gray.shape[1]) if width_mm is None else width_mm, px_per_mm)
+    source = {"image": str(image), "image_orientation": picture.orientation_report()}
     if stations is not None:
+        if start is not None:
+            raise InputError("--start-canvas: a wall in stations cannot start from a measured canvas yet; plan "
+                             "it in one piece")
         return plan_wall(out, target, profile, settings, stations, the_cell, motion, compare_raster,
-                         {"image": str(image), "image_orientation": picture.orientation_report()}, progress, started)
+                         source, progress, started)
+    return plan_target_job(target, out, profile, settings, the_cell, motion, cell_notes, source, compare_raster,
+                           progress, auto, start, started)
+
+
+def plan_target_job(target: Target, out: Path, profile: SprayProfile, settings: PlanSettings, the_cell: Any,
+                    motion: MotionOptions, cell_notes: list[str], source: dict[str, Any],
+                    compare_raster: bool = False, progress: Progress | None = None, auto: AutoSettings | None = None,
+                    start: StartCanvas | None = None, started: float | None = None) -> dict[str, Any]:
+    """The part of :func:`plan_job` after the target is made (inputs checked): plan, motion, job folder.
+    ``start``: plan on a measured canvas (:class:`StartCanvas`): the solve's target is what is still
+    missing, ``max(T - I_start, 0)``, from its ``from_layer`` on; the report's ``closed_loop`` gives the
+    predicted wall, start plus plan, against the whole target."""
+    started = time.perf_counter() if started is None else started
+    original = target
+    if start is not None:
+        target, settings = _residual(target, start, settings, auto)
     share = 0.6 if compare_raster and settings.strategy != "raster" else 0.85
 
     def part(lo: float, hi: float, prefix: str = "") -> Progress | None:
@@ -83,7 +170,7 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
             return None
         return lambda what, f: progress(f"{prefix}{what}", lo + (hi - lo) * f)
 
-    extra: dict[str, Any] = {"image": str(image), "image_orientation": picture.orientation_report()}
+    extra: dict[str, Any] = dict(source)
     messages = list(cell_notes)
     if auto is not None:
         choice = choose_schedule(target, profile, settings, auto, progress=part(0.0, 0.85, "auto: "))
@@ -112,6 +199,8 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
         progress("writing the job folder", 0.88)
     job = finish_job(result, target, the_cell, motion, extra, messages, part(0.88, 0.97, "motion: "),
                      started=started)
+    if start is not None:
+        job = _with_closed_loop(job, original, start)
     report = write_job(out, job)
     if progress:
         progress("done", 1.0)

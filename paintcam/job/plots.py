@@ -18,7 +18,7 @@ import numpy as np
 
 from ..plan import Plan
 
-__all__ = ["front_figure", "layers_figure", "paths_figure", "speed_figure", "stations_figure", "to_gray8", "to_gray16",
+__all__ = ["closed_loop_figure", "front_figure", "measured_figure", "layers_figure", "paths_figure", "speed_figure", "stations_figure", "to_gray8", "to_gray16",
            "verify_figure"]
 
 
@@ -40,6 +40,38 @@ def _show(ax, intensity: np.ndarray, plan: Plan, title: str, alpha: float = 1.0)
     ax.set_xlabel("x (mm)", fontsize=8)
     ax.set_ylabel("y (mm)", fontsize=8)
     ax.tick_params(labelsize=7)
+
+
+def closed_loop_figure(plan: Plan, target: np.ndarray, measured: np.ndarray, missing: np.ndarray,
+                       predicted: np.ndarray):
+    """A plan on a measured wall: the target, the measured wall, what is missing (the plan's target), and the
+    predicted wall (measured plus the plan's paint)."""
+    fig, axes = plt.subplots(1, 4, figsize=(12.8, 3.6), dpi=110, squeeze=False)
+    for ax, img, title in zip(axes[0], (target, measured, missing, predicted),
+                              ("target", "measured wall", "missing (planned now)", "predicted wall")):
+        _show(ax, img, plan, title)
+    fig.tight_layout()
+    return fig
+
+
+def measured_figure(plan: Plan, target: np.ndarray, planned: np.ndarray, measured: np.ndarray, figures: dict):
+    """A measured wall: the target, the planned canvas, the measured one, and measured minus planned (red: more
+    paint than planned, blue: less), with the fitted gun in the title."""
+    fig, axes = plt.subplots(1, 4, figsize=(12.8, 3.8), dpi=110, squeeze=False)
+    gun = figures["gun"]
+    for ax, img, title in zip(axes[0], (target, planned, np.nan_to_num(measured, nan=0.0)),
+                              ("target", f"planned, after layer {figures['after_layer']}", "measured")):
+        _show(ax, img, plan, title)
+    extent = (0, plan.width_px / plan.px_per_mm, 0, plan.height_px / plan.px_per_mm)
+    diff = measured - planned
+    im = axes[0, 3].imshow(diff, cmap="RdBu_r", vmin=-0.2, vmax=0.2, origin="lower", extent=extent)
+    axes[0, 3].set_title(f"measured - planned (RMSE {gun['rmse_calibrated']:.4f})", fontsize=9)
+    axes[0, 3].tick_params(labelsize=7)
+    fig.colorbar(im, ax=axes[0, 3], fraction=0.046, pad=0.04).ax.tick_params(labelsize=7)
+    fig.suptitle(f"gun against its calibration: dose x {gun['dose_factor']:.3f}, sigma x {gun['sigma_factor']:.3f}, "
+                 f"offset ({gun['offset_mm'][0]:.2f}, {gun['offset_mm'][1]:.2f}) mm", fontsize=9)
+    fig.tight_layout()
+    return fig
 
 
 def layers_figure(plan: Plan, target: np.ndarray, canvases: list[np.ndarray]):

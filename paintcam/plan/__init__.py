@@ -32,16 +32,16 @@ from .planner import (FLOW_PRESETS, MODULATIONS, SOLVERS, STRATEGIES, Layer, Pla
                       free_dwell, plan,
                       reference_raster, simulate, validate_settings)
 from .schedule import AutoSettings, Candidate, Choice, choose_schedule, validate_auto
-from .spray import FlowLaw, SprayProfile, Stroke, known_profiles, load_profile, stroke_kernel
+from .spray import FlowLaw, SprayProfile, Stroke, corrected_profile_text, known_profiles, load_profile, profile_path, stroke_kernel
 from .stations import Station, plan_stations, split_stations, stitch
-from .target import Target, check_memory, estimate_memory_bytes, load_gray, make_target
+from .target import Target, check_memory, estimate_memory_bytes, load_gray, make_target, missing
 from .timing import DepositOperator, PaperSolverSettings
 
 __all__ = [
     "FLOW_PRESETS", "MODULATIONS", "FlowLaw", "SOLVERS", "STRATEGIES", "TOLERANCE", "AutoSettings", "Candidate", "Choice", "DepositOperator", "Layer",
     "LsqSettings", "PaperSolverSettings", "Plan", "PlanSettings", "Quality", "SprayProfile", "Station", "Stroke",
     "Target", "Toolpath", "check_memory", "choose_schedule", "convolve", "deposit", "estimate_memory_bytes",
-    "flow_preset", "gather", "known_profiles", "load_gray", "load_profile", "make_target", "mm_to_px", "plan", "plan_stations",
+    "corrected_profile_text", "flow_preset", "gather", "known_profiles", "profile_path", "load_gray", "load_profile", "make_target", "missing", "mm_to_px", "plan", "plan_stations",
     "quality", "reference_raster", "simulate", "splat", "split_stations", "stitch", "stroke_kernel",
     "validate_auto", "validate_settings", "Warm", "free_dwell",
 ]

@@ -40,7 +40,8 @@ import numpy as np
 
 from ..base import ProfileError, check_text, data_dir
 
-__all__ = ["FLOW_TABLE_LAWS", "FlowLaw", "SprayProfile", "Stroke", "known_profiles", "load_profile", "stroke_kernel"]
+__all__ = ["FLOW_TABLE_LAWS", "FlowLaw", "SprayProfile", "Stroke", "corrected_profile_text", "known_profiles",
+           "load_profile", "profile_path", "stroke_kernel"]
 
 FLOW_LAWS = ("constant_peak", "constant_flow")
 FLOW_TABLE_LAWS = ("linear", "table")
@@ -223,8 +224,8 @@ def _flatten(table: dict, prefix: str = "") -> dict:
     return out
 
 
-def load_profile(name_or_path: str | Path) -> SprayProfile:
-    """Load a shipped profile by name (``paper-2015``) or any profile TOML by path."""
+def profile_path(name_or_path: str | Path) -> Path:
+    """The TOML file of a shipped profile's name (``paper-2015``), or the path given."""
     path = Path(name_or_path)
     if not (path.suffix == ".toml" or path.exists()):
         path = data_dir("calibration") / f"{name_or_path}.toml"
@@ -233,6 +234,33 @@ def load_profile(name_or_path: str | Path) -> SprayProfile:
                 f"unknown spray profile '{name_or_path}'; known: {', '.join(known_profiles())} "
                 "(or give the path of a profile .toml)"
             )
+    return path
+
+
+def corrected_profile_text(text: str, dose_factor: float, sigma_factor: float, name: str, note: str) -> str:
+    """A profile TOML ``text`` for a gun that lays ``dose_factor`` x the rate and ``sigma_factor`` x the sigma
+    at every standoff: ``peak_rate_per_s`` times the one, the cone (``sigma_at_0_mm`` and ``slope``) times
+    the other, renamed ``name``, with ``note`` on top. Everything else (the valve, the flow law) is kept."""
+    import re
+
+    def scale(key: str, factor: float, body: str) -> str:
+        pattern = re.compile(rf"^(\s*{key}\s*=\s*)([-+0-9.eE]+)", re.M)
+        if len(pattern.findall(body)) != 1:
+            raise ProfileError(f"spray profile: cannot correct '{key}': it is not given once")
+        return pattern.sub(lambda m: f"{m.group(1)}{float(m.group(2)) * factor:.6g}", body)
+
+    out = scale("peak_rate_per_s", dose_factor, text)
+    out = scale("sigma_at_0_mm", sigma_factor, out)
+    out = scale("slope", sigma_factor, out)
+    out, n = re.subn(r'^(\s*name\s*=\s*)".*"', lambda m: f'{m.group(1)}"{name}"', out, count=1, flags=re.M)
+    if n != 1:
+        raise ProfileError("spray profile: cannot rename it: no name key")
+    return "".join(f"# {line}\n" for line in note.splitlines()) + out
+
+
+def load_profile(name_or_path: str | Path) -> SprayProfile:
+    """Load a shipped profile by name (``paper-2015``) or any profile TOML by path."""
+    path = profile_path(name_or_path)
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as exc:

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..base import InputError, Picture, ResourceError, available_memory_bytes, check_image_file, decode_image
 
-__all__ = ["Target", "check_memory", "estimate_memory_bytes", "load_gray", "make_target"]
+__all__ = ["missing", "Target", "check_memory", "estimate_memory_bytes", "load_gray", "make_target"]
 
 # Peak memory of planning, per canvas pixel, measured with benchmarks/scale.py (see docs/benchmarks.md)
 # and rounded up: float32/float64 maps for the canvas, the iteration target, deposits, the solver.
@@ -143,3 +143,14 @@ def make_target(gray: np.ndarray, width_mm: float, px_per_mm: float = 1.0) -> Ta
     intensity = np.ascontiguousarray(np.flipud(intensity), dtype=np.float32)  # row 0 = bottom
     intensity.setflags(write=False)
     return Target(intensity, float(px_per_mm))
+
+
+def missing(target: Target, canvas: np.ndarray) -> Target:
+    """What ``canvas`` (the paint already on the wall: float, canvas frame, the target's grid) still misses of
+    ``target``: ``max(T - I, 0)``, the target of a plan that never adds paint where the wall has enough."""
+    if canvas.shape != target.intensity.shape:
+        raise InputError(f"canvas of {canvas.shape[1]}x{canvas.shape[0]} px against a target of "
+                         f"{target.intensity.shape[1]}x{target.intensity.shape[0]} px")
+    out = np.maximum(target.intensity - np.clip(canvas, 0.0, 1.0), 0.0).astype(np.float32)
+    out.setflags(write=False)
+    return Target(out, target.px_per_mm)

@@ -1,0 +1,207 @@
+"""The closed loop as commands: ``paintcam markers``, ``measure`` and ``touchup``.
+
+- :func:`markers_job`: the printable markers of a job's wall and the sheet that says where they go; the
+  layout is kept in the job folder (``markers.json``), so that a later measurement uses the same one.
+- :func:`measure_job`: a photograph of the wall -> ``measured.npz`` (the paint intensity on the job's
+  canvas grid), ``measured.png``, and how far the gun was from its calibration (dose and sigma factors,
+  from the measured canvas against the plan that painted it, and from the wedge).
+- :func:`touchup_job`: measure, then plan what is still missing (``max(T - I_measured, 0)``) with the
+  finest stroke (or the last layers, or every layer from ``from_layer`` on for a photo taken part-way), with
+  the gun's profile corrected by the fitted factors; motion and the cell checks as in ``paintcam plan``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..base import InputError, read_image, write_figure, write_json, write_npz
+from ..measure import (
+    Layout,
+    Measured,
+    default_layout,
+    fit_gun,
+    measure_photo,
+    read_measured,
+    write_markers,
+)
+from ..plan import corrected_profile_text, load_profile, profile_path, simulate
+from .folder import MotionOptions, Progress, _cell_painting, _check_output_dir
+from .planfile import read_plan
+from .planning import StartCanvas, plan_target_job
+from .programs import _report, _target_canvas, job_cell
+
+__all__ = ["job_layout", "markers_job", "measure_job", "touchup_job"]
+
+LAYOUT_FILE = "markers.json"
+
+
+def job_layout(job: Path, report: dict[str, Any] | None = None) -> Layout:
+    """The job's marker layout: ``markers.json`` in the job folder (``paintcam markers`` wrote it), else the
+    default one for its canvas and its finest stroke."""
+    import json
+
+    f = job / LAYOUT_FILE
+    if f.is_file():
+        try:
+            return Layout.from_dict(json.loads(f.read_text(encoding="utf-8")))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise InputError(f"job '{job}': {LAYOUT_FILE} cannot be read ({exc}); write it again with "
+                             "paintcam markers") from None
+    report = report if report is not None else _report(job)
+    layers = [la for la in report.get("layers", []) if la.get("diameter_mm")]
+    if not layers:
+        raise InputError(f"job '{job}': its report has no layers, so no wedge stroke; plan it first")
+    finest = min(layers, key=lambda la: la["diameter_mm"])
+    canvas = report["canvas"]
+    return default_layout(canvas["width_mm"], canvas["height_mm"], finest["diameter_mm"], finest["peak_rate_per_s"])
+
+
+def markers_job(job_dir: str | Path, out_dir: str | Path, size_mm: float | None = None,
+                gap_mm: float | None = None, dpi: float = 300.0) -> dict[str, Any]:
+    """Write the printable markers of the job in ``job_dir`` into ``out_dir`` (``marker-<id>.png`` at ``dpi``,
+    ``sheet.png``, ``sheet.txt``, ``markers.json``) and keep the layout as ``job_dir/markers.json``."""
+    job = Path(job_dir)
+    report = _report(job)
+    layers = [la for la in report.get("layers", []) if la.get("diameter_mm")]
+    if not layers:
+        raise InputError(f"job '{job}': its report has no layers, so no wedge stroke; plan it first")
+    if not (math.isfinite(dpi) and 50 <= dpi <= 2400):
+        raise InputError(f"--dpi {dpi:g}: must be within 50-2400")
+    finest = min(layers, key=lambda la: la["diameter_mm"])
+    canvas = report["canvas"]
+    layout = default_layout(canvas["width_mm"], canvas["height_mm"], finest["diameter_mm"],
+                            finest["peak_rate_per_s"], size_mm=size_mm, gap_mm=gap_mm)
+    written = write_markers(layout, out_dir, dpi=dpi)
+    write_json(job / LAYOUT_FILE, layout.as_dict())
+    return {"layout": layout.as_dict(), "files": [str(p) for p in written], "job_layout": str(job / LAYOUT_FILE)}
+
+
+def _photo(path: str | Path | None, what: str) -> np.ndarray | None:
+    """The photo at ``path`` as 8-bit gray or BGR (an alpha channel dropped), or None."""
+    if path is None:
+        return None
+    px = read_image(path, what).pixels
+    if px.dtype == np.uint16:
+        px = np.round(px.astype(np.float32) / 257.0).astype(np.uint8)
+    elif px.dtype != np.uint8:
+        raise InputError(f"{what} '{path}': {px.dtype} pixels; give the camera's 8- or 16-bit JPEG, PNG or TIFF")
+    if px.ndim == 3 and px.shape[2] == 4:
+        px = px[:, :, :3]
+    return px
+
+
+def _measure(photo: str | Path, job: Path, bare_photo: str | Path | None, bound_mm: float,
+             after_layer: int | None) -> tuple[Measured, Any, dict[str, Any], Any, int]:
+    """Measure ``photo`` of the job's wall and fit the gun on the layers painted before it."""
+    report = _report(job)
+    plan = read_plan(job / "plan.npz")
+    n = len(plan.layers)
+    done = n if after_layer is None else after_layer
+    if not 1 <= done <= n:
+        raise InputError(f"--after-layer {after_layer}: the job has layers 1-{n}")
+    layout = job_layout(job, report)
+    finest = min((la.stroke for la in plan.layers), key=lambda st: st.diameter_mm)
+    measured = measure_photo(_photo(photo, "photo"), layout, plan.shape, plan.px_per_mm, finest,
+                             bare_photo=_photo(bare_photo, "bare photo"), bound_mm=bound_mm, source=str(photo))
+    gun = fit_gun(plan, measured.intensity, layers=done)
+    return measured, gun, report, plan, done
+
+
+def _figures(measured: Measured, gun, done: int) -> dict[str, Any]:
+    return {**measured.figures(), "after_layer": done, "gun": gun.as_dict()}
+
+
+def measure_job(photo: str | Path, job_dir: str | Path, out: str | Path, bare_photo: str | Path | None = None,
+                bound_mm: float = 0.5, after_layer: int | None = None) -> dict[str, Any]:
+    """``paintcam measure``: ``photo`` of the wall of the job in ``job_dir`` -> ``out`` (``measured.npz``: the
+    intensity on the job's grid, canvas frame) and ``measured.png`` beside it. ``after_layer``: the photo was
+    taken after this layer (default: after the last). Returns the figures (also in the npz)."""
+    job = Path(job_dir)
+    out = Path(out)
+    if out.suffix != ".npz":
+        raise InputError(f"-o {out}: give a .npz file to write")
+    measured, gun, report, plan, done = _measure(photo, job, bare_photo, bound_mm, after_layer)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figures = _figures(measured, gun, done)
+    target = _target_canvas(job)
+    planned = simulate(plan)[done - 1]
+    from . import plots
+
+    write_figure(out.with_suffix(".png"), plots.measured_figure(plan, target, planned, measured.intensity, figures))
+    measured.write(out, figures)
+    return figures
+
+
+def touchup_job(job_dir: str | Path, photo: str | Path, out_dir: str | Path, bare_photo: str | Path | None = None,
+                layers: int = 1, from_layer: int | None = None, bound_mm: float = 0.5, correct: bool = True,
+                update_profile: str | Path | None = None, motion: MotionOptions | None = None,
+                progress: Progress | None = None) -> dict[str, Any]:
+    """``paintcam touchup``: measure ``photo`` of the job's wall and plan what is still missing into the job
+    folder ``out_dir``.
+
+    ``layers``: after the whole job, touch up with the last this many strokes (1: the finest). ``from_layer``:
+    the photo was taken before this layer (after ``from_layer - 1``); re-plan the job's layers from it on.
+    ``correct``: plan with the profile scaled by the fitted dose and sigma factors (written as
+    ``out_dir/spray_corrected.toml``, and to ``update_profile`` when given). Returns the new job's report."""
+    job = Path(job_dir)
+    out = Path(out_dir)
+    _check_output_dir(out)
+    base = read_plan(job / "plan.npz")
+    n = len(base.layers)
+    if from_layer is not None and not 2 <= from_layer <= n:
+        raise InputError(f"--from-layer {from_layer}: must be 2-{n} (the photo is taken after layer 1 at the earliest)")
+    if from_layer is None and not 1 <= layers <= n:
+        raise InputError(f"--layers {layers}: must be 1-{n} (the job's strokes {base.settings.strokes_mm})")
+    if progress:
+        progress("measuring the photo", 0.02)
+    measured, gun, report, plan, done = _measure(photo, job, bare_photo, bound_mm,
+                                                 None if from_layer is None else from_layer - 1)
+    spray = report.get("spray", plan.spray_name)
+    source = profile_path(spray)
+    profile = load_profile(source)
+    notes = []
+    text = None
+    if correct:
+        note = (f"{profile.name} corrected by paintcam touchup from a photo of job '{job}' ({photo}):\n"
+                f"dose x {gun.dose_factor:.4f}, sigma x {gun.sigma_factor:.4f} (fitted over layers 1-{done}; "
+                f"RMSE {gun.rmse_calibrated:.4f} -> {gun.rmse_fitted:.4f})")
+        text = corrected_profile_text(source.read_text(encoding="utf-8"), gun.dose_factor, gun.sigma_factor,
+                                      f"{profile.name}-corrected", note)
+    first = from_layer if from_layer is not None else n - layers + 1
+    start = StartCanvas(measured.intensity, first, str(photo))
+    motion = motion or MotionOptions()
+    if not report.get("cell"):   # the job had no motion stage: neither has its touch-up
+        motion = dataclasses.replace(motion, enabled=False)
+        notes.append("the job was planned without the motion stage (--no-motion), and so is its touch-up")
+    the_cell = job_cell(report, job) if motion.enabled else None
+    settings, motion, cell_notes = _cell_painting(the_cell, base.settings, motion)
+    target = _target_canvas(job)
+    from ..plan import Target
+
+    out.mkdir(parents=True, exist_ok=True)
+    corrected_path = out / "spray_corrected.toml"
+    if text is not None:
+        from ..base import atomic_write_bytes
+
+        atomic_write_bytes(corrected_path, text.encode("utf-8"))
+        profile = load_profile(corrected_path)
+        if update_profile is not None:
+            atomic_write_bytes(update_profile, text.encode("utf-8"))
+            notes.append(f"wrote the corrected spray profile to {update_profile}")
+    for d in settings.strokes_mm[first - 1:]:
+        profile.stroke_for_diameter(d)
+    extra = {"touchup_of": str(job), "photo": str(photo), "measurement": _figures(measured, gun, done),
+             "spray_corrected": str(corrected_path) if text is not None else None}
+
+    def part(what: str, f: float) -> None:
+        if progress:
+            progress(what, 0.1 + 0.9 * f)
+
+    t = Target(target, base.px_per_mm)
+    return plan_target_job(t, out, profile, settings, the_cell, motion, list(cell_notes) + notes, extra,
+                           progress=part, start=start)
