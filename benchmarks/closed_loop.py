@@ -41,7 +41,7 @@ GUNS = {
     "weak, wider, offset": (Gun(0.85, 1.08, (1.5, -1.0)), 1),
     "strong, narrower, offset": (Gun(1.10, 0.92, (-1.0, 2.0)), 0),
 }
-ONLY = os.environ.get("ONLY")   # a comma-separated subset of the cases
+ONLY = os.environ.get("ONLY")   # a subset of the cases, separated by ";"
 
 
 def registration_error(measured, shot, layout) -> tuple[float, float]:
@@ -125,7 +125,7 @@ def main() -> None:
     print(f"{picture.name} at {width:g} mm, strokes {'/'.join(f'{d:g}' for d in strokes)} mm: plan "
           f"{base_plan.paint_time_s:,.0f} s paint ({time.perf_counter() - t0:.0f} s compute)")
     for seed, (name, (gun, touch_layers)) in enumerate(GUNS.items()):
-        if ONLY and name not in ONLY.split(","):
+        if ONLY and name not in ONLY.split(";"):
             continue
         r = one_gun(name, gun, touch_layers, target, profile, settings, base_plan, seed)
         fit, w = r["fit"], r["wedge"]

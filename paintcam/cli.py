@@ -568,20 +568,37 @@ def calibrate_cmd(manifest: Path, out_dir: Path, quiet: bool) -> None:
                    "and at least the finest stroke's diameter]")
 @click.option("--dpi", type=float, default=300.0, show_default=True,
               help="Print resolution of the marker PNGs (dots per inch); print them at 100 %.")
-def markers_cmd(job_dir: Path, out_dir: Path, size_mm: float | None, gap_mm: float | None, dpi: float) -> None:
-    """Printable ArUco markers for the wall of the job in JOB_DIR, and where each goes.
+@click.option("-t", "--target", "targets", multiple=True, default=("all",), show_default=True,
+              help="The wedge's programs for these targets. " + _TARGET_HELP)
+@click.option("--post-dir", type=click.Path(path_type=Path, file_okay=False), default=None,
+              help="A folder of your own targets or overrides (see paintcam post --help).")
+@click.option("--name", default=None, help="The wedge program's name stem [default: the job folder's name].")
+@click.option("--no-wedge", is_flag=True, help="The markers only: no programs for the step wedge.")
+def markers_cmd(job_dir: Path, out_dir: Path, size_mm: float | None, gap_mm: float | None, dpi: float,
+                targets: tuple[str, ...], post_dir: Path | None, name: str | None, no_wedge: bool) -> None:
+    """Printable ArUco markers for the wall of the job in JOB_DIR, where each goes, and the step wedge's
+    programs.
 
     Writes marker-<id>.png (print at 100 %, at --dpi), sheet.png and sheet.txt (each marker's centre in
     canvas mm: origin at the picture's bottom-left corner, +X right, +Y up; all outside the painted area)
     and markers.json. The layout is also kept as JOB_DIR/markers.json, which paintcam measure reads.
-    The sheet also shows the step wedge: eight spot bursts of the finest stroke in the bottom margin, which
-    photometry needs (their positions in mm and dwells in s).
+
+    The step wedge is eight spot bursts of the finest stroke in the top margin (their places in mm and
+    dwells in s are on the sheet), which photometry needs: spray it with the programs written to
+    JOB_DIR/wedge/programs/<target>/ before (or after) the job, so that it is on the photo.
     """
     from .job import markers_job
 
     _check_out_dir(out_dir, contents=False)
-    out = markers_job(job_dir, out_dir, size_mm, gap_mm, dpi)
+    out = markers_job(job_dir, out_dir, size_mm, gap_mm, dpi, None if no_wedge else _split_targets(targets),
+                      post_dir, name)
     click.echo(f"{len(out['layout']['markers'])} markers and the sheet in {out_dir}; layout kept in {out['job_layout']}")
+    if out["wedge"]:
+        w = out["wedge"]
+        click.echo(f"wedge: {len(w['steps'])} bursts, {w['spray_time_s']:.1f} s of spray; programs in "
+                   f"{Path(job_dir) / w['folder']}")
+    for warning in out["warnings"]:
+        _say(f"paintcam: warning: {warning}")
 
 
 _PHOTO_OPTIONS = [
@@ -632,8 +649,10 @@ def measure_cmd(photo: Path, job_dir: Path, out: Path, after_layer: int | None, 
               help="A photo of the painted wall with its markers (paintcam markers).")
 @click.option("-o", "--out", "out_dir", required=True, type=_OutPath(path_type=Path),
               help="The touch-up's job folder: new, empty, or a previous job's.")
-@click.option("--layers", type=int, default=1, show_default=True,
-              help="Touch up with the job's last this many strokes (1: the finest).")
+@click.option("--layers", type=int, default=2, show_default=True,
+              help="Touch up with the job's last this many strokes (1: the finest alone; a job of one stroke: 1). "
+                   "Two paint a 15 % weak gun's deficit in a quarter of the finest stroke's time, at about the "
+                   "same quality (docs/closed-loop.md).")
 @click.option("--from-layer", type=int, default=None,
               help="The photo was taken before this layer of the job (1-based, at least 2): re-plan the job's "
                    "layers from it on, on the measured wall.")
@@ -650,8 +669,8 @@ def touchup_cmd(job_dir: Path, photo: Path, out_dir: Path, layers: int, from_lay
                 update_profile: Path | None, bare_photo: Path | None, bound_mm: float, targets: tuple[str, ...],
                 no_post: bool, force: bool, quiet: bool) -> None:
     """Photograph, measure, touch up: plan what the wall in PHOTO still misses, max(target - measured, 0),
-    with the job's finest stroke (or --layers, or every layer from --from-layer), never adding paint where
-    the wall already has enough; then motion, programs and the dry run as paintcam run does.
+    with the job's last two strokes (--layers; or every layer from --from-layer), adding next to no paint
+    where the wall already has enough; then motion, programs and the dry run as paintcam run does.
 
     The new job's report.json has closed_loop (the measured and the predicted wall against the whole target)
     and measurement (the registration residual in mm, the wedge's fit, the gun's dose and sigma factors).

@@ -169,7 +169,7 @@ def test_markers_measure_and_touchup_from_the_command_line(job_dir, tmp_path, ca
                  "--update-profile", str(tmp_path / "gun.toml")]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["measurement"]["gun"]["dose_factor"] == pytest.approx(0.85, rel=0.03)
-    assert [la["diameter_mm"] for la in report["layers"]] == [9.0]
+    assert [la["diameter_mm"] for la in report["layers"]] == [27.0, 9.0]
     cl = report["closed_loop"]
     assert cl["predicted"]["rmse"] < 0.8 * cl["measured"]["rmse"]
     assert (out / "closed_loop.png").is_file() and (out / "spray_corrected.toml").is_file()

@@ -6,7 +6,7 @@
   canvas grid), ``measured.png``, and how far the gun was from its calibration (dose and sigma factors,
   from the measured canvas against the plan that painted it, and from the wedge).
 - :func:`touchup_job`: measure, then plan what is still missing (``max(T - I_measured, 0)``) with the
-  finest stroke (or the last layers, or every layer from ``from_layer`` on for a photo taken part-way), with
+  last two strokes (or the last ``layers``, or every layer from ``from_layer`` on for a photo taken part-way), with
   the gun's profile corrected by the fitted factors; motion and the cell checks as in ``paintcam plan``.
 """
 
@@ -21,7 +21,6 @@ import numpy as np
 
 from ..base import InputError, read_image, write_figure, write_json, write_npz
 from ..measure import (
-    Layout,
     Measured,
     default_layout,
     fit_gun,
@@ -30,41 +29,25 @@ from ..measure import (
     write_markers,
 )
 from ..plan import corrected_profile_text, load_profile, profile_path, simulate
-from .folder import MotionOptions, Progress, _cell_painting, _check_output_dir
+from .folder import MotionOptions, Progress, _cell_painting, _check_output_dir, write_report
 from .planfile import read_plan
 from .planning import StartCanvas, plan_target_job
 from .programs import _report, _target_canvas, job_cell
+from .markerfile import LAYOUT_FILE, job_layout
+from .wedge import write_wedge_programs
 
 __all__ = ["job_layout", "markers_job", "measure_job", "touchup_job"]
 
-LAYOUT_FILE = "markers.json"
-
-
-def job_layout(job: Path, report: dict[str, Any] | None = None) -> Layout:
-    """The job's marker layout: ``markers.json`` in the job folder (``paintcam markers`` wrote it), else the
-    default one for its canvas and its finest stroke."""
-    import json
-
-    f = job / LAYOUT_FILE
-    if f.is_file():
-        try:
-            return Layout.from_dict(json.loads(f.read_text(encoding="utf-8")))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise InputError(f"job '{job}': {LAYOUT_FILE} cannot be read ({exc}); write it again with "
-                             "paintcam markers") from None
-    report = report if report is not None else _report(job)
-    layers = [la for la in report.get("layers", []) if la.get("diameter_mm")]
-    if not layers:
-        raise InputError(f"job '{job}': its report has no layers, so no wedge stroke; plan it first")
-    finest = min(layers, key=lambda la: la["diameter_mm"])
-    canvas = report["canvas"]
-    return default_layout(canvas["width_mm"], canvas["height_mm"], finest["diameter_mm"], finest["peak_rate_per_s"])
-
-
 def markers_job(job_dir: str | Path, out_dir: str | Path, size_mm: float | None = None,
-                gap_mm: float | None = None, dpi: float = 300.0) -> dict[str, Any]:
+                gap_mm: float | None = None, dpi: float = 300.0, wedge_targets: list[str] | None = None,
+                post_dir: str | Path | None = None, name: str | None = None) -> dict[str, Any]:
     """Write the printable markers of the job in ``job_dir`` into ``out_dir`` (``marker-<id>.png`` at ``dpi``,
-    ``sheet.png``, ``sheet.txt``, ``markers.json``) and keep the layout as ``job_dir/markers.json``."""
+    ``sheet.png``, ``sheet.txt``, ``markers.json``) and keep the layout as ``job_dir/markers.json``.
+
+    ``wedge_targets``: also write the step wedge's programs for these targets (:func:`write_wedge_programs`,
+    ``job_dir/wedge/programs/<target>/``) and record them in the job's ``report.json`` (``wedge``); a wedge
+    the job's machine cannot spray (a job without motion, a step out of reach) is a warning in the result,
+    not an error: the markers are written all the same."""
     job = Path(job_dir)
     report = _report(job)
     layers = [la for la in report.get("layers", []) if la.get("diameter_mm")]
@@ -78,7 +61,19 @@ def markers_job(job_dir: str | Path, out_dir: str | Path, size_mm: float | None 
                             finest["peak_rate_per_s"], size_mm=size_mm, gap_mm=gap_mm)
     written = write_markers(layout, out_dir, dpi=dpi)
     write_json(job / LAYOUT_FILE, layout.as_dict())
-    return {"layout": layout.as_dict(), "files": [str(p) for p in written], "job_layout": str(job / LAYOUT_FILE)}
+    out: dict[str, Any] = {"layout": layout.as_dict(), "files": [str(p) for p in written],
+                           "job_layout": str(job / LAYOUT_FILE), "wedge": None, "warnings": []}
+    if wedge_targets:
+        try:
+            wedge = write_wedge_programs(job, wedge_targets, post_dir, name, layout=layout)
+        except InputError as exc:
+            out["warnings"].append(f"no wedge programs: {exc}")
+        else:
+            report = _report(job)
+            report["wedge"] = wedge
+            write_report(job, report)
+            out["wedge"] = wedge
+    return out
 
 
 def _photo(path: str | Path | None, what: str) -> np.ndarray | None:
@@ -138,13 +133,14 @@ def measure_job(photo: str | Path, job_dir: str | Path, out: str | Path, bare_ph
 
 
 def touchup_job(job_dir: str | Path, photo: str | Path, out_dir: str | Path, bare_photo: str | Path | None = None,
-                layers: int = 1, from_layer: int | None = None, bound_mm: float = 0.5, correct: bool = True,
+                layers: int = 2, from_layer: int | None = None, bound_mm: float = 0.5, correct: bool = True,
                 update_profile: str | Path | None = None, motion: MotionOptions | None = None,
                 progress: Progress | None = None) -> dict[str, Any]:
     """``paintcam touchup``: measure ``photo`` of the job's wall and plan what is still missing into the job
     folder ``out_dir``.
 
-    ``layers``: after the whole job, touch up with the last this many strokes (1: the finest). ``from_layer``:
+    ``layers``: after the whole job, touch up with the last this many strokes (1: the finest; at most the
+    job's). ``from_layer``:
     the photo was taken before this layer (after ``from_layer - 1``); re-plan the job's layers from it on.
     ``correct``: plan with the profile scaled by the fitted dose and sigma factors (written as
     ``out_dir/spray_corrected.toml``, and to ``update_profile`` when given). Returns the new job's report."""
@@ -155,6 +151,7 @@ def touchup_job(job_dir: str | Path, photo: str | Path, out_dir: str | Path, bar
     n = len(base.layers)
     if from_layer is not None and not 2 <= from_layer <= n:
         raise InputError(f"--from-layer {from_layer}: must be 2-{n} (the photo is taken after layer 1 at the earliest)")
+    layers = min(layers, n)
     if from_layer is None and not 1 <= layers <= n:
         raise InputError(f"--layers {layers}: must be 1-{n} (the job's strokes {base.settings.strokes_mm})")
     if progress:

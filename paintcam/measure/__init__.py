@@ -3,7 +3,7 @@
 **In.** A photograph (uint8, gray or BGR, row 0 at the top; sRGB-encoded, as a camera's plain JPEG is) of a
 wall that carries the job's printed ArUco markers and its sprayed step wedge, laid out by a :class:`Layout`
 (:func:`default_layout`: six markers in a ring outside the picture and eight bursts of the finest stroke in
-the bottom margin, in canvas mm); optionally a photo of the bare wall from the same place (the flat field).
+the top margin, in canvas mm); optionally a photo of the bare wall from the same place (the flat field).
 
 **Out.** A :class:`Measured` canvas (:func:`measure_photo`): the paint intensity (0 bare wall, 1 saturated)
 on the job's canvas grid (canvas frame: origin at the picture's bottom-left corner, +x right, +y up; arrays

@@ -3,8 +3,9 @@
 The picture covers ``[0, width_mm] x [0, height_mm]`` (canvas frame: origin bottom-left, +y up). The markers
 sit in a ring outside it, ``gap_mm`` clear of its edge: one at each corner and one at the middle of the left
 and right edges (six, the default), so that a photo that shows the picture shows them too. The wedge's
-bursts sit in the bottom margin, on the row of the bottom markers, between them; on a picture too narrow
-for that, in a row of their own below the markers.
+bursts sit in the top margin, on the row of the top markers, between them; on a picture too narrow for
+that, in a row of their own above the markers. (Above, not below: a gantry's travel often starts at the
+picture's bottom-left corner, and the wedge must be sprayed by the machine.)
 
 A marker's corners are listed in OpenCV's order, as the marker is printed and seen upright (its top edge at
 +y): top-left, top-right, bottom-right, bottom-left.
@@ -120,8 +121,12 @@ def default_layout(width_mm: float, height_mm: float, wedge_diameter_mm: float, 
     n = len(WEDGE_LEVELS)
     pitch = 3.0 * wedge_diameter_mm
     span = (n - 1) * pitch
-    # between the bottom markers when it fits there, else in a row of its own below them
-    row = lo if span + wedge_diameter_mm <= width_mm - 2 * g else lo - s / 2 - g - wedge_diameter_mm / 2
-    x0 = width_mm / 2 - span / 2
+    # between the top markers when it fits there, else in a row of its own above them: above the picture, where
+    # a gantry whose travel starts at the picture's bottom-left corner still reaches
+    between = span + wedge_diameter_mm <= width_mm - 2 * g
+    row = hy if between else hy + s / 2 + g + wedge_diameter_mm / 2
+    # centred on the picture; a row wider than the picture starts at its left edge (x >= 0, as y is) and runs
+    # on to the right
+    x0 = width_mm / 2 - span / 2 if between else max(width_mm / 2 - span / 2, wedge_diameter_mm / 2)
     wedge = tuple(WedgeStep(x0 + k * pitch, row, level / wedge_peak_rate_per_s) for k, level in enumerate(WEDGE_LEVELS))
     return Layout(float(width_mm), float(height_mm), markers, wedge, float(wedge_diameter_mm))
