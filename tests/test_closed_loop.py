@@ -173,6 +173,8 @@ def test_markers_measure_and_touchup_from_the_command_line(job_dir, tmp_path, ca
     cl = report["closed_loop"]
     assert cl["predicted"]["rmse"] < 0.8 * cl["measured"]["rmse"]
     assert (out / "closed_loop.png").is_file() and (out / "spray_corrected.toml").is_file()
+    page = (out / "report.html").read_text()
+    assert 'id="closed-loop"' in page and "dose x 0.8" in page and "closed_loop.png" in page
     fixed = load_profile(tmp_path / "gun.toml")
     assert fixed.peak_rate_per_s == pytest.approx(0.85 * PROFILE.peak_rate_per_s, rel=0.03)
     # the same measured canvas through paintcam plan --start-canvas, from layer 2 of the job's strokes

@@ -31,7 +31,7 @@ from ..base import InputError, atomic_write_bytes
 
 __all__ = ["MAX_WIDTH_PX", "SECTION_IDS", "missing_sections", "render_report_html", "write_report_html"]
 
-SECTION_IDS = ("summary", "canvases", "timelapse", "paths", "front", "programs", "cell")
+SECTION_IDS = ("summary", "canvases", "timelapse", "paths", "front", "closed-loop", "programs", "cell")
 MAX_WIDTH_PX = 1000        # wider pictures are shrunk to this (INTER_AREA) before they are inlined
 FINDINGS_SHOWN = 20        # the cell's findings listed, at most
 _PNG_LEVEL = 6             # zlib level: 9 is 3 % smaller and six times slower
@@ -594,12 +594,41 @@ def _timelapse(job: _Job) -> _Html:
     return _Html(facts + still)
 
 
+def _closed_loop(job: _Job) -> _Html:
+    cl = _dict(job.report.get("closed_loop"))
+    command = "run paintcam touchup JOB --photo PHOTO (or paintcam plan --start-canvas)"
+    fig = job.figure("closed_loop.png", "target, the measured wall, what is missing (planned here) and the "
+                     "predicted wall", "closed_loop.png", command)
+    if not cl:
+        return _join([_note("a plan on a measured wall (report.json closed_loop)", command), fig])
+    m, p = _dict(cl.get("measured")), _dict(cl.get("predicted"))
+    meas = _dict(job.report.get("measurement"))
+    gun, reg = _dict(meas.get("gun")), _dict(meas.get("registration"))
+    rows = [
+        ("measured wall", f"RMSE {_num(m.get('rmse'), '.4f')}, over-paint {_pct(m.get('overpaint_fraction'))} "
+                          "against the whole target", "measured: the photo"),
+        ("predicted wall", f"RMSE {_num(p.get('rmse'), '.4f')}, over-paint {_pct(p.get('overpaint_fraction'))}",
+         "modelled: the measured wall plus the plan's simulated paint"),
+        ("planned from layer", _num(cl.get("from_layer"), "d"), str(cl.get("start_canvas", "—"))),
+    ]
+    if gun:
+        rows.append(("the gun against its calibration",
+                     f"dose x {_num(gun.get('dose_factor'), '.3f')}, sigma x {_num(gun.get('sigma_factor'), '.3f')}, "
+                     f"offset {_mm_list(_list(gun.get('offset_mm')))}", "fitted: measured against planned"))
+    if reg:
+        rows.append(("registration", f"{len(_list(reg.get('found')))} markers, residual mean "
+                                     f"{_num(reg.get('mean_mm'), '.3f', 'mm')}, max {_num(reg.get('max_mm'), '.3f', 'mm')}",
+                     str(reg.get("model", "homography"))))
+    return _join([_facts(rows), fig])
+
+
 _SECTIONS: tuple[tuple[str, str, Callable[[_Job], _Html]], ...] = (
     ("summary", "Summary", _summary),
     ("canvases", "Canvases: target, plan, executed", _canvases),
     ("timelapse", "Time-lapse", _timelapse),
     ("paths", "Tool-paths and times per layer", _paths),
     ("front", "Paint time against quality (--strokes-mm auto)", _front),
+    ("closed-loop", "The measured wall (touch-up)", _closed_loop),
     ("programs", "Programs and their dry runs", _programs),
     ("cell", "The cell's checks", _cell),
 )
