@@ -185,6 +185,21 @@ def test_markers_measure_and_touchup_from_the_command_line(job_dir, tmp_path, ca
     assert json.loads((again / "report.json").read_text())["closed_loop"]["from_layer"] == 2
 
 
+def test_the_samples_photo_measures_a_gun_fifteen_percent_weak(job_dir, tmp_path, capsys):
+    """samples/closed-loop/ (benchmarks/make_loop_samples.py): the README's example stays measurable."""
+    photos = data_dir("samples") / "closed-loop"
+    measured = tmp_path / "measured.npz"
+    assert main(["measure", str(photos / "wall-weak-gun.jpg"), "--job", str(job_dir), "-o", str(measured),
+                 "--bare-photo", str(photos / "bare-wall.jpg")]) == 0
+    from paintcam.measure import read_measured
+
+    intensity, ppm = read_measured(measured)
+    assert ppm == 1.0 and intensity.shape == (240, 240) and np.isfinite(intensity).all()
+    text = capsys.readouterr().out
+    dose = float(text.split("gun against its calibration: dose x ")[1].split(",")[0])
+    assert dose == pytest.approx(0.85, rel=0.03)
+
+
 @pytest.mark.parametrize("make, words", [
     (lambda shot: np.full_like(shot.photo, 200), "no ArUco markers"),
     (lambda shot: cv2.GaussianBlur(shot.photo, (0, 0), 12), "marker"),
