@@ -3,8 +3,9 @@
 The photo is warped (:func:`~paintcam.measure.register.warp_to_canvas`) onto a grid that covers the picture,
 its margin, the markers and the wedge, ``k`` times finer than the job's (``k`` = the photo's own px/mm over
 the job's, 1-4), measured there (:func:`~paintcam.measure.photometry.measure_intensity`), and the picture's
-part averaged down ``k x k`` to the job's grid (intensity is linear in the reflectance under the coverage
-model, so the average is the coarse pixel's intensity).
+part smoothed at a fifth of the finest stroke's sigma (the paint holds no finer detail; noise and JPEG do) and
+averaged down ``k x k`` to the job's grid (intensity is linear in the reflectance under the coverage model,
+so the average is the coarse pixel's intensity).
 """
 
 from __future__ import annotations
@@ -20,12 +21,18 @@ import numpy as np
 from ..base import InputError, write_npz
 from ..plan import Stroke
 from .layout import Layout
-from .photometry import Photometry, crop_to_picture, measure_intensity, unpainted_mask
+from .photometry import Photometry, _nan_blur, crop_to_picture, measure_intensity, unpainted_mask
 from .register import Registration, photo_scale_px_per_mm, register, warp_to_canvas
 
 __all__ = ["FORMAT", "Measured", "measure_photo", "read_measured"]
 
 FORMAT = "paintcam-measured-1"
+# paint on the wall has no detail finer than the finest stroke (a Gaussian of its sigma): smoothing the
+# measurement at a fifth of that sigma widens real detail by 2 % and takes out part of the sensor noise and
+# JPEG. Measured against the simulated wall (1600 x 1200 px photos, RMSE at 0 / 0.2 / 0.3 / 0.5): cameraman
+# 240 mm 0.0070 / 0.0062 / 0.0075 / 0.0131, moon 400 mm 0.0080 / 0.0056 / 0.0047 / 0.0048, coins 300 mm
+# 0.0083 / 0.0068 / 0.0083 / 0.0154: more smoothing helps a smooth picture and hurts a detailed one
+SMOOTH_SIGMA = 0.2
 
 
 @dataclass(frozen=True)
@@ -89,10 +96,12 @@ def _down(a: np.ndarray, k: int, shape: tuple[int, int]) -> np.ndarray:
 
 def measure_photo(photo: np.ndarray, layout: Layout, shape: tuple[int, int], px_per_mm: float, wedge_stroke: Stroke,
                   bare_photo: np.ndarray | None = None, bound_mm: float = 0.5, source: str = "",
-                  clearance_mm: float = 2.0) -> Measured:
+                  clearance_mm: float = 2.0, smooth_sigma: float = SMOOTH_SIGMA) -> Measured:
     """Measure ``photo`` (uint8, gray or BGR, row 0 at the top) of a wall laid out as ``layout``, onto the job's
     grid ``shape`` (h, w) at ``px_per_mm``. ``wedge_stroke``: the calibrated stroke the wedge was sprayed with;
-    ``bare_photo``: the same shot of the bare wall (the flat field); ``bound_mm``: the registration's bound."""
+    ``bare_photo``: the same shot of the bare wall (the flat field); ``bound_mm``: the registration's bound;
+    ``smooth_sigma``: the measured intensity is smoothed with a Gaussian of this fraction of the wedge (the
+    finest) stroke's sigma (0: not at all)."""
     h, w = shape
     if abs(w / px_per_mm - layout.width_mm) > 1.0 / px_per_mm or abs(h / px_per_mm - layout.height_mm) > 1.0 / px_per_mm:
         raise InputError(f"markers: the layout is for a {layout.width_mm:g} x {layout.height_mm:g} mm picture, the job's "
@@ -112,5 +121,7 @@ def measure_photo(photo: np.ndarray, layout: Layout, shape: tuple[int, int], px_
     intensity, phot = measure_intensity(values, mask, layout=layout, origin_mm=origin, px_per_mm=ppm,
                                         wedge_stroke=wedge_stroke, bare_values=bare_values)
     picture = crop_to_picture(intensity, origin, ppm, layout)
+    if smooth_sigma > 0:
+        picture = _nan_blur(picture, smooth_sigma * wedge_stroke.sigma_mm * ppm)
     canvas = _down(picture, k, shape)
     return Measured(canvas, float(px_per_mm), reg, phot, float(ppm), source)
