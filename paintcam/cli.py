@@ -641,6 +641,8 @@ def measure_cmd(photo: Path, job_dir: Path, out: Path, after_layer: int | None, 
         raise click.BadParameter(f"must be a positive number of mm, not {bound_mm:g}", param_hint="'--bound-mm'")
     fig = measure_job(photo, job_dir, out, bare_photo, bound_mm, after_layer)
     summaries.measure_summary(fig, out)
+    for warning in fig["warnings"]:
+        _say(f"paintcam: warning: {warning}")
 
 
 @cli.command("touchup")
@@ -684,6 +686,8 @@ def touchup_cmd(job_dir: Path, photo: Path, out_dir: Path, layers: int, from_lay
         report = touchup_job(job_dir, photo, out_dir, bare_photo, layers, from_layer, bound_mm, not no_correct,
                              update_profile, progress=bar)
     _cell_warning(report)
+    for warning in report["measurement"]["warnings"]:
+        _say(f"paintcam: warning: {warning}")
     if not quiet:
         summaries.touchup_summary(report, out_dir)
     if not no_post and report.get("cell"):

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import pytest
 
-from paintcam.base import data_dir, read_image
+from paintcam.base import InputError, data_dir, read_image
 from paintcam.cli import main
 from paintcam.measure import (Camera, Gun, corrected_profile, default_layout, fit_gun, measure_photo, paint_wall,
                               paint_with, photograph)
@@ -198,6 +198,29 @@ def test_the_samples_photo_measures_a_gun_fifteen_percent_weak(job_dir, tmp_path
     text = capsys.readouterr().out
     dose = float(text.split("gun against its calibration: dose x ")[1].split(",")[0])
     assert dose == pytest.approx(0.85, rel=0.03)
+
+
+def test_touchup_from_layer_two_replans_on_a_photo_after_the_first(job_dir, tmp_path, capsys):
+    """A strong gun 1.5 mm off, photographed after layer 1: the fit uses layer 1 alone, the re-plan paints the
+    job's layers from 2 on, and the offset is a warning to fix the frame."""
+    from paintcam.job import job_layout, read_plan, touchup_job
+
+    p = read_plan(job_dir / "plan.npz")
+    layout = job_layout(job_dir)
+    gun = Gun(1.1, 1.0, (1.5, 0.0))
+    real = paint_with(p, gun, layers=1)
+    shot = photograph(paint_wall(layout, real, 1.0, p.layers[-1].stroke, gun), layout, CAMERA)
+    photo = tmp_path / "after1.png"
+    cv2.imwrite(str(photo), shot.photo)
+    report = touchup_job(job_dir, photo, tmp_path / "t2", from_layer=2)
+    m = report["measurement"]
+    assert m["after_layer"] == 1 and [la["diameter_mm"] for la in report["layers"]] == [9.0]
+    assert m["gun"]["dose_factor"] == pytest.approx(1.1, rel=0.03)
+    assert m["gun"]["offset_mm"][0] == pytest.approx(1.5, abs=0.3)
+    assert any("off its programmed place" in w for w in m["warnings"])
+    assert any("off its programmed place" in w for w in report["messages"])
+    with pytest.raises(InputError, match="--from-layer 1: must be 2-2"):
+        touchup_job(job_dir, photo, tmp_path / "t3", from_layer=1)
 
 
 @pytest.mark.parametrize("make, words", [

@@ -107,8 +107,17 @@ def _measure(photo: str | Path, job: Path, bare_photo: str | Path | None, bound_
     return measured, gun, report, plan, done
 
 
+OFFSET_WARNING_MM = 0.5   # a gun this far off its programmed place is a frame or tool error worth fixing
+
+
 def _figures(measured: Measured, gun, done: int) -> dict[str, Any]:
-    return {**measured.figures(), "after_layer": done, "gun": gun.as_dict()}
+    warnings = []
+    off = math.hypot(*gun.offset_mm)
+    if off > OFFSET_WARNING_MM:
+        warnings.append(f"the gun painted ({gun.offset_mm[0]:.2f}, {gun.offset_mm[1]:.2f}) mm off its programmed "
+                        f"place ({off:.2f} mm): correct the tool (TCP) or the canvas frame on the robot before "
+                        "painting again; the touch-up's programs are not shifted")
+    return {**measured.figures(), "after_layer": done, "gun": gun.as_dict(), "warnings": warnings}
 
 
 def measure_job(photo: str | Path, job_dir: str | Path, out: str | Path, bare_photo: str | Path | None = None,
@@ -192,7 +201,9 @@ def touchup_job(job_dir: str | Path, photo: str | Path, out_dir: str | Path, bar
             notes.append(f"wrote the corrected spray profile to {update_profile}")
     for d in settings.strokes_mm[first - 1:]:
         profile.stroke_for_diameter(d)
-    extra = {"touchup_of": str(job), "photo": str(photo), "measurement": _figures(measured, gun, done),
+    figures = _figures(measured, gun, done)
+    notes += figures["warnings"]
+    extra = {"touchup_of": str(job), "photo": str(photo), "measurement": figures,
              "spray_corrected": str(corrected_path) if text is not None else None}
 
     def part(what: str, f: float) -> None:
