@@ -608,6 +608,10 @@ _PHOTO_OPTIONS = [
     click.option("--bound-mm", type=float, default=0.5, show_default=True,
                  help="The largest marker residual (mm) the registration accepts; a photo above it is refused, "
                       "naming the markers that do not fit."),
+    click.option("--tone-curve", default=None,
+                 help="The camera's tone curve: srgb (a camera's plain JPEG), linear (a raw developed linearly), "
+                      "or a CSV file of two columns, the 8-bit code (0-255) and its linear value (0-1), e.g. "
+                      "measured from a grey card's steps. [default: srgb]"),
 ]
 
 
@@ -627,7 +631,7 @@ def _photo_options(f):
               help="The photo was taken after this layer (1-based) [default: after the last].")
 @_photo_options
 def measure_cmd(photo: Path, job_dir: Path, out: Path, after_layer: int | None, bare_photo: Path | None,
-                bound_mm: float) -> None:
+                bound_mm: float, tone_curve: str | None) -> None:
     """Measure the paint on the wall from PHOTO (JPEG or PNG, sRGB): find the ArUco markers, register the
     photo to the canvas (a homography and a radial lens term; the residual in mm), correct the light, turn
     grey levels into paint intensity (0 bare wall, 1 saturated) with the step wedge, and compare with the
@@ -639,7 +643,7 @@ def measure_cmd(photo: Path, job_dir: Path, out: Path, after_layer: int | None, 
 
     if not (bound_mm > 0 and bound_mm < 100):
         raise click.BadParameter(f"must be a positive number of mm, not {bound_mm:g}", param_hint="'--bound-mm'")
-    fig = measure_job(photo, job_dir, out, bare_photo, bound_mm, after_layer)
+    fig = measure_job(photo, job_dir, out, bare_photo, bound_mm, after_layer, tone_curve)
     summaries.measure_summary(fig, out)
     for warning in fig["warnings"]:
         _say(f"paintcam: warning: {warning}")
@@ -668,8 +672,8 @@ def measure_cmd(photo: Path, job_dir: Path, out: Path, after_layer: int | None, 
 @_FORCE
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
 def touchup_cmd(job_dir: Path, photo: Path, out_dir: Path, layers: int, from_layer: int | None, no_correct: bool,
-                update_profile: Path | None, bare_photo: Path | None, bound_mm: float, targets: tuple[str, ...],
-                no_post: bool, force: bool, quiet: bool) -> None:
+                update_profile: Path | None, bare_photo: Path | None, bound_mm: float, tone_curve: str | None,
+                targets: tuple[str, ...], no_post: bool, force: bool, quiet: bool) -> None:
     """Photograph, measure, touch up: plan what the wall in PHOTO still misses, max(target - measured, 0),
     with the job's last two strokes (--layers; or every layer from --from-layer), adding next to no paint
     where the wall already has enough; then motion, programs and the dry run as paintcam run does.
@@ -684,7 +688,7 @@ def touchup_cmd(job_dir: Path, photo: Path, out_dir: Path, layers: int, from_lay
         raise click.BadParameter(f"must be a positive number of mm, not {bound_mm:g}", param_hint="'--bound-mm'")
     with _Bar("touch-up", quiet) as bar:
         report = touchup_job(job_dir, photo, out_dir, bare_photo, layers, from_layer, bound_mm, not no_correct,
-                             update_profile, progress=bar)
+                             update_profile, progress=bar, curve=tone_curve)
     _cell_warning(report)
     for warning in report["measurement"]["warnings"]:
         _say(f"paintcam: warning: {warning}")

@@ -223,6 +223,35 @@ def test_touchup_from_layer_two_replans_on_a_photo_after_the_first(job_dir, tmp_
         touchup_job(job_dir, photo, tmp_path / "t3", from_layer=1)
 
 
+def test_a_measured_tone_curve_reads_like_srgb_and_a_wrong_one_does_not(job_dir, tmp_path, capsys):
+    """--tone-curve: the sRGB curve given as a table (what a user measures from a grey card's steps) measures
+    the same gun as the built-in one; calling the sRGB photo linear misreads it; a table that is not a curve
+    is one line."""
+    from paintcam.measure.photometry import srgb_decode
+
+    photo, _ = _shot_of(job_dir, Gun(0.85), tmp_path)
+    codes = np.arange(0, 256, 5.0)
+    table = tmp_path / "curve.csv"
+    np.savetxt(table, np.column_stack([codes, srgb_decode(codes / 255.0)]), delimiter=",", header="code,linear")
+
+    def dose(curve: str) -> float:
+        capsys.readouterr()
+        assert main(["measure", str(photo), "--job", str(job_dir), "-o", str(tmp_path / f"{len(curve)}.npz"),
+                     "--tone-curve", curve]) == 0
+        return float(capsys.readouterr().out.split("gun against its calibration: dose x ")[1].split(",")[0])
+
+    assert dose(str(table)) == pytest.approx(dose("srgb"), abs=0.003)
+    assert abs(dose("linear") - 0.85) > 0.05
+    bad = tmp_path / "bad.csv"
+    bad.write_text("0,0\n128,0.5\n100,0.6\n")
+    capsys.readouterr()
+    assert main(["measure", str(photo), "--job", str(job_dir), "-o", str(tmp_path / "x.npz"), "--tone-curve",
+                 str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "--tone-curve" in err and "codes must increase" in err and err.strip().count("\n") == 0
+    assert not (tmp_path / "x.npz").exists()
+
+
 @pytest.mark.parametrize("make, words", [
     (lambda shot: np.full_like(shot.photo, 200), "no ArUco markers"),
     (lambda shot: cv2.GaussianBlur(shot.photo, (0, 0), 12), "marker"),

@@ -36,7 +36,7 @@ from .programs import _report, _target_canvas, job_cell
 from .markerfile import LAYOUT_FILE, job_layout
 from .wedge import write_wedge_programs
 
-__all__ = ["job_layout", "markers_job", "measure_job", "touchup_job"]
+__all__ = ["markers_job", "measure_job", "tone_curve", "touchup_job"]
 
 def markers_job(job_dir: str | Path, out_dir: str | Path, size_mm: float | None = None,
                 gap_mm: float | None = None, dpi: float = 300.0, wedge_targets: list[str] | None = None,
@@ -90,8 +90,29 @@ def _photo(path: str | Path | None, what: str) -> np.ndarray | None:
     return px
 
 
+def tone_curve(text: str | Path | None) -> str | tuple[np.ndarray, np.ndarray]:
+    """``--tone-curve``: ``srgb`` (the default), ``linear``, or a CSV file of two columns, the camera's 8-bit
+    code (0-255, increasing) and its linear value (0-1, not decreasing)."""
+    if text is None or str(text) in ("srgb", "linear"):
+        return "srgb" if text is None else str(text)
+    path = Path(text)
+    try:
+        table = np.loadtxt(path, delimiter=",", ndmin=2, comments="#")
+    except (OSError, ValueError) as exc:
+        raise InputError(f"--tone-curve {path}: cannot be read as a CSV of two numeric columns ({exc})") from None
+    if table.shape[1] != 2 or len(table) < 2:
+        raise InputError(f"--tone-curve {path}: needs two columns (code 0-255, linear 0-1) and at least 2 rows")
+    codes, linear = table[:, 0], table[:, 1]
+    if not (np.all(np.isfinite(table)) and np.all(np.diff(codes) > 0) and np.all(np.diff(linear) >= 0)
+            and codes[0] >= 0 and codes[-1] <= 255 and linear[0] >= 0 and linear[-1] <= 1):
+        raise InputError(f"--tone-curve {path}: codes must increase within 0-255 and linear values not decrease "
+                         "within 0-1")
+    return codes, linear
+
+
 def _measure(photo: str | Path, job: Path, bare_photo: str | Path | None, bound_mm: float,
-             after_layer: int | None) -> tuple[Measured, Any, dict[str, Any], Any, int]:
+             after_layer: int | None, curve: str | tuple[np.ndarray, np.ndarray] = "srgb"
+             ) -> tuple[Measured, Any, dict[str, Any], Any, int]:
     """Measure ``photo`` of the job's wall and fit the gun on the layers painted before it."""
     report = _report(job)
     plan = read_plan(job / "plan.npz")
@@ -102,7 +123,8 @@ def _measure(photo: str | Path, job: Path, bare_photo: str | Path | None, bound_
     layout = job_layout(job, report)
     finest = min((la.stroke for la in plan.layers), key=lambda st: st.diameter_mm)
     measured = measure_photo(_photo(photo, "photo"), layout, plan.shape, plan.px_per_mm, finest,
-                             bare_photo=_photo(bare_photo, "bare photo"), bound_mm=bound_mm, source=str(photo))
+                             bare_photo=_photo(bare_photo, "bare photo"), bound_mm=bound_mm, source=str(photo),
+                             curve=curve)
     gun = fit_gun(plan, measured.intensity, layers=done)
     return measured, gun, report, plan, done
 
@@ -121,7 +143,8 @@ def _figures(measured: Measured, gun, done: int) -> dict[str, Any]:
 
 
 def measure_job(photo: str | Path, job_dir: str | Path, out: str | Path, bare_photo: str | Path | None = None,
-                bound_mm: float = 0.5, after_layer: int | None = None) -> dict[str, Any]:
+                bound_mm: float = 0.5, after_layer: int | None = None,
+                curve: str | Path | None = None) -> dict[str, Any]:
     """``paintcam measure``: ``photo`` of the wall of the job in ``job_dir`` -> ``out`` (``measured.npz``: the
     intensity on the job's grid, canvas frame) and ``measured.png`` beside it. ``after_layer``: the photo was
     taken after this layer (default: after the last). Returns the figures (also in the npz)."""
@@ -129,7 +152,7 @@ def measure_job(photo: str | Path, job_dir: str | Path, out: str | Path, bare_ph
     out = Path(out)
     if out.suffix != ".npz":
         raise InputError(f"-o {out}: give a .npz file to write")
-    measured, gun, report, plan, done = _measure(photo, job, bare_photo, bound_mm, after_layer)
+    measured, gun, report, plan, done = _measure(photo, job, bare_photo, bound_mm, after_layer, tone_curve(curve))
     out.parent.mkdir(parents=True, exist_ok=True)
     figures = _figures(measured, gun, done)
     target = _target_canvas(job)
@@ -144,7 +167,7 @@ def measure_job(photo: str | Path, job_dir: str | Path, out: str | Path, bare_ph
 def touchup_job(job_dir: str | Path, photo: str | Path, out_dir: str | Path, bare_photo: str | Path | None = None,
                 layers: int = 2, from_layer: int | None = None, bound_mm: float = 0.5, correct: bool = True,
                 update_profile: str | Path | None = None, motion: MotionOptions | None = None,
-                progress: Progress | None = None) -> dict[str, Any]:
+                progress: Progress | None = None, curve: str | Path | None = None) -> dict[str, Any]:
     """``paintcam touchup``: measure ``photo`` of the job's wall and plan what is still missing into the job
     folder ``out_dir``.
 
@@ -166,7 +189,7 @@ def touchup_job(job_dir: str | Path, photo: str | Path, out_dir: str | Path, bar
     if progress:
         progress("measuring the photo", 0.02)
     measured, gun, report, plan, done = _measure(photo, job, bare_photo, bound_mm,
-                                                 None if from_layer is None else from_layer - 1)
+                                                 None if from_layer is None else from_layer - 1, tone_curve(curve))
     spray = report.get("spray", plan.spray_name)
     source = profile_path(spray)
     profile = load_profile(source)

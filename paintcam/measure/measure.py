@@ -96,12 +96,14 @@ def _down(a: np.ndarray, k: int, shape: tuple[int, int]) -> np.ndarray:
 
 def measure_photo(photo: np.ndarray, layout: Layout, shape: tuple[int, int], px_per_mm: float, wedge_stroke: Stroke,
                   bare_photo: np.ndarray | None = None, bound_mm: float = 0.5, source: str = "",
-                  clearance_mm: float = 2.0, smooth_sigma: float = SMOOTH_SIGMA) -> Measured:
+                  clearance_mm: float = 2.0, smooth_sigma: float = SMOOTH_SIGMA,
+                  curve: str | tuple[np.ndarray, np.ndarray] = "srgb") -> Measured:
     """Measure ``photo`` (uint8, gray or BGR, row 0 at the top) of a wall laid out as ``layout``, onto the job's
     grid ``shape`` (h, w) at ``px_per_mm``. ``wedge_stroke``: the calibrated stroke the wedge was sprayed with;
     ``bare_photo``: the same shot of the bare wall (the flat field); ``bound_mm``: the registration's bound;
     ``smooth_sigma``: the measured intensity is smoothed with a Gaussian of this fraction of the wedge (the
-    finest) stroke's sigma (0: not at all)."""
+    finest) stroke's sigma (0: not at all); ``curve``: the camera's tone curve (``"srgb"``, ``"linear"`` or a
+    table of codes 0-255 and linear values, :func:`~paintcam.measure.photometry.linearise`)."""
     h, w = shape
     if abs(w / px_per_mm - layout.width_mm) > 1.0 / px_per_mm or abs(h / px_per_mm - layout.height_mm) > 1.0 / px_per_mm:
         raise InputError(f"markers: the layout is for a {layout.width_mm:g} x {layout.height_mm:g} mm picture, the job's "
@@ -119,7 +121,7 @@ def measure_photo(photo: np.ndarray, layout: Layout, shape: tuple[int, int], px_
     mask = unpainted_mask(layout, grid, origin, ppm, clearance_mm) & np.all(
         np.isfinite(values.reshape(grid[0], grid[1], -1)), axis=2)
     intensity, phot = measure_intensity(values, mask, layout=layout, origin_mm=origin, px_per_mm=ppm,
-                                        wedge_stroke=wedge_stroke, bare_values=bare_values)
+                                        wedge_stroke=wedge_stroke, bare_values=bare_values, curve=curve)
     picture = crop_to_picture(intensity, origin, ppm, layout)
     if smooth_sigma > 0:
         picture = _nan_blur(picture, smooth_sigma * wedge_stroke.sigma_mm * ppm)
