@@ -188,3 +188,14 @@ def test_bad_station_options_give_one_line_and_exit_2(picture, tmp_path, capsys,
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("paintcam: error: ") and words in lines[0], err
     assert not out.exists()
+
+
+def test_the_closed_loop_refuses_a_wall_in_stations_naming_a_stations_job(wall, tmp_path, capsys):
+    photo = tmp_path / "wall.png"
+    cv2.imwrite(str(photo), np.full((300, 400), 200, np.uint8))
+    for args in (["markers", wall, "-o", tmp_path / "m"], ["measure", photo, "--job", wall, "-o", tmp_path / "x.npz"],
+                 ["touchup", wall, "--photo", photo, "-o", tmp_path / "t", "-q"]):
+        code, _, err = run(capsys, *args)
+        assert code == 2 and "a wall in 3 station(s)" in err and "stations/01" in err, err
+        assert err.strip().count("\n") == 0
+    assert not (tmp_path / "m").exists() and not (tmp_path / "x.npz").exists()

@@ -38,6 +38,14 @@ from .wedge import write_wedge_programs
 
 __all__ = ["markers_job", "measure_job", "tone_curve", "touchup_job"]
 
+def _one_piece(report: dict[str, Any], job: Path, command: str) -> None:
+    """The closed loop works on one job's wall: a wall in stations is refused, naming a station's job."""
+    stations = report.get("stations")
+    if stations:
+        raise InputError(f"job '{job}': a wall in {len(stations)} station(s); {command} works on one station's "
+                         f"wall at a time: give its job, e.g. {job / stations[0]['folder']}")
+
+
 def markers_job(job_dir: str | Path, out_dir: str | Path, size_mm: float | None = None,
                 gap_mm: float | None = None, dpi: float = 300.0, wedge_targets: list[str] | None = None,
                 post_dir: str | Path | None = None, name: str | None = None) -> dict[str, Any]:
@@ -50,6 +58,7 @@ def markers_job(job_dir: str | Path, out_dir: str | Path, size_mm: float | None 
     not an error: the markers are written all the same."""
     job = Path(job_dir)
     report = _report(job)
+    _one_piece(report, job, "paintcam markers")
     layers = [la for la in report.get("layers", []) if la.get("diameter_mm")]
     if not layers:
         raise InputError(f"job '{job}': its report has no layers, so no wedge stroke; plan it first")
@@ -115,6 +124,7 @@ def _measure(photo: str | Path, job: Path, bare_photo: str | Path | None, bound_
              ) -> tuple[Measured, Any, dict[str, Any], Any, int]:
     """Measure ``photo`` of the job's wall and fit the gun on the layers painted before it."""
     report = _report(job)
+    _one_piece(report, job, "the closed loop (paintcam measure, touchup)")
     plan = read_plan(job / "plan.npz")
     n = len(plan.layers)
     done = n if after_layer is None else after_layer
@@ -178,6 +188,7 @@ def touchup_job(job_dir: str | Path, photo: str | Path, out_dir: str | Path, bar
     ``out_dir/spray_corrected.toml``, and to ``update_profile`` when given). Returns the new job's report."""
     job = Path(job_dir)
     out = Path(out_dir)
+    _one_piece(_report(job), job, "paintcam touchup")
     _check_output_dir(out)
     base = read_plan(job / "plan.npz")
     n = len(base.layers)
