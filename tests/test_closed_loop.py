@@ -272,9 +272,17 @@ def test_a_bad_photo_gets_one_line_and_nothing_written(job_dir, tmp_path, capsys
     assert not (tmp_path / "t" / "report.json").exists()
 
 
-def test_a_measured_canvas_of_another_size_is_refused(job_dir, tmp_path, capsys):
-    from paintcam.measure import Measured  # noqa: F401  (the format's writer)
+def test_an_unwritable_update_profile_is_refused_before_anything_is_written(job_dir, tmp_path, capsys):
+    photo, _ = _shot_of(job_dir, Gun(0.9), tmp_path)
+    out = tmp_path / "t"
+    assert main(["touchup", str(job_dir), "--photo", str(photo), "-o", str(out), "--no-post", "-q",
+                 "--update-profile", str(tmp_path / "no" / "such" / "gun.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "--update-profile" in err and "not a writable folder" in err and err.strip().count("\n") == 0
+    assert not out.exists() or not any(out.iterdir())
 
+
+def test_a_measured_canvas_of_another_size_is_refused(job_dir, tmp_path, capsys):
     photo, _ = _shot_of(job_dir, Gun(), tmp_path)
     measured = tmp_path / "measured.npz"
     assert main(["measure", str(photo), "--job", str(job_dir), "-o", str(measured)]) == 0

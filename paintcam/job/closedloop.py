@@ -14,26 +14,27 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..base import InputError, read_image, write_figure, write_json, write_npz
+from ..base import InputError, atomic_write_bytes, read_image, write_figure, write_json
 from ..measure import (
     Measured,
     default_layout,
     fit_gun,
     measure_photo,
-    read_measured,
     write_markers,
 )
-from ..plan import corrected_profile_text, load_profile, profile_path, simulate
+from ..plan import Target, corrected_profile_text, load_profile, profile_path, simulate
 from .folder import MotionOptions, Progress, _cell_painting, _check_output_dir, write_report
+from .markerfile import LAYOUT_FILE, job_layout
 from .planfile import read_plan
 from .planning import StartCanvas, plan_target_job
 from .programs import _report, _target_canvas, job_cell
-from .markerfile import LAYOUT_FILE, job_layout
 from .wedge import write_wedge_programs
 
 __all__ = ["markers_job", "measure_job", "tone_curve", "touchup_job"]
@@ -139,6 +140,7 @@ def _measure(photo: str | Path, job: Path, bare_photo: str | Path | None, bound_
     return measured, gun, report, plan, done
 
 
+CORRECTED = "spray_corrected.toml"   # the touch-up job's corrected spray profile
 OFFSET_WARNING_MM = 0.5   # a gun this far off its programmed place is a frame or tool error worth fixing
 
 
@@ -221,29 +223,31 @@ def touchup_job(job_dir: str | Path, photo: str | Path, out_dir: str | Path, bar
     the_cell = job_cell(report, job) if motion.enabled else None
     settings, motion, cell_notes = _cell_painting(the_cell, base.settings, motion)
     target = _target_canvas(job)
-    from ..plan import Target
-
-    out.mkdir(parents=True, exist_ok=True)
-    corrected_path = out / "spray_corrected.toml"
+    if update_profile is not None:
+        where = Path(update_profile).absolute().parent
+        if not (where.is_dir() and os.access(where, os.W_OK)):
+            raise InputError(f"--update-profile {update_profile}: its folder {where} is not a writable folder")
+    files: tuple[tuple[str, bytes], ...] = ()
     if text is not None:
-        from ..base import atomic_write_bytes
-
-        atomic_write_bytes(corrected_path, text.encode("utf-8"))
-        profile = load_profile(corrected_path)
+        with tempfile.TemporaryDirectory() as tmp:   # read back through the loader: the file is checked
+            (Path(tmp) / CORRECTED).write_text(text, encoding="utf-8")
+            profile = load_profile(Path(tmp) / CORRECTED)
+        files = ((CORRECTED, text.encode("utf-8")),)
         if update_profile is not None:
-            atomic_write_bytes(update_profile, text.encode("utf-8"))
             notes.append(f"wrote the corrected spray profile to {update_profile}")
     for d in settings.strokes_mm[first - 1:]:
         profile.stroke_for_diameter(d)
     figures = _figures(measured, gun, done)
     notes += figures["warnings"]
     extra = {"touchup_of": str(job), "photo": str(photo), "measurement": figures,
-             "spray_corrected": str(corrected_path) if text is not None else None}
+             "spray_corrected": CORRECTED if text is not None else None}
 
     def part(what: str, f: float) -> None:
         if progress:
             progress(what, 0.1 + 0.9 * f)
 
-    t = Target(target, base.px_per_mm)
-    return plan_target_job(t, out, profile, settings, the_cell, motion, list(cell_notes) + notes, extra,
-                           progress=part, start=start)
+    report = plan_target_job(Target(target, base.px_per_mm), out, profile, settings, the_cell, motion,
+                             list(cell_notes) + notes, extra, progress=part, start=start, files=files)
+    if text is not None and update_profile is not None:   # the job is whole; the profile for later jobs
+        atomic_write_bytes(update_profile, text.encode("utf-8"))
+    return report

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ..base import InputError, write_figure, write_json, write_png
+from ..base import InputError, atomic_write_bytes, write_figure, write_json, write_png
 from ..motion import MotionSettings
 from ..plan import Plan, PlanSettings, Target, simulate
 from .planfile import write_plan
@@ -60,6 +60,8 @@ class FinishedJob:
     compute_s: float                   # spent on this job so far (s)
     # a plan on a measured wall: (whole target, measured canvas, predicted canvas), drawn as closed_loop.png
     closed_loop: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    # more files of the job folder, by name: written (atomically) before report.json, listed in its files
+    files: tuple[tuple[str, bytes], ...] = ()
 
 
 def finish_job(result: Plan, target: Target, cell: Any, motion: MotionOptions,
@@ -92,6 +94,9 @@ def write_job(out_dir: str | Path, job: FinishedJob) -> dict[str, Any]:
     if job.executed is not None:
         names, report["timelapse"] = _write_motion_files(out, job.plan, job.executed)
         files += names
+    for name, data in job.files:
+        atomic_write_bytes(out / name, data)
+        files.append(name)
     if job.closed_loop is not None:
         from . import plots
 

@@ -154,11 +154,13 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
 def plan_target_job(target: Target, out: Path, profile: SprayProfile, settings: PlanSettings, the_cell: Any,
                     motion: MotionOptions, cell_notes: list[str], source: dict[str, Any],
                     compare_raster: bool = False, progress: Progress | None = None, auto: AutoSettings | None = None,
-                    start: StartCanvas | None = None, started: float | None = None) -> dict[str, Any]:
+                    start: StartCanvas | None = None, started: float | None = None,
+                    files: tuple[tuple[str, bytes], ...] = ()) -> dict[str, Any]:
     """The part of :func:`plan_job` after the target is made (inputs checked): plan, motion, job folder.
     ``start``: plan on a measured canvas (:class:`StartCanvas`): the solve's target is what is still
     missing, ``max(T - I_start, 0)``, from its ``from_layer`` on; the report's ``closed_loop`` gives the
-    predicted wall, start plus plan, against the whole target."""
+    predicted wall, start plus plan, against the whole target. ``files``: more files for the job folder
+    (name, bytes), written with it, before ``report.json``."""
     started = time.perf_counter() if started is None else started
     original = target
     if start is not None:
@@ -201,6 +203,8 @@ def plan_target_job(target: Target, out: Path, profile: SprayProfile, settings: 
                      started=started)
     if start is not None:
         job = _with_closed_loop(job, original, start)
+    if files:
+        job = dataclasses.replace(job, files=tuple(files))
     report = write_job(out, job)
     if progress:
         progress("done", 1.0)
