@@ -9,7 +9,8 @@ For each gun (15 % weak; 10 % strong; as calibrated; each with a sigma change an
 - the photometry: RMSE of the measured intensity against the simulated wall, and per wedge step;
 - the fitted dose and sigma factors against the truth (from the canvas, and from the wedge alone).
 
-Weak and calibrated guns: one photo after the whole job, a touch-up with the finest stroke on what is missing.
+Weak and calibrated guns: one photo after the whole job, a touch-up with the last two strokes (as
+``paintcam touchup`` does by default; one case with the finest alone) on what is missing.
 The strong gun: a photo after layer 1, layers 2 on re-planned on the measured wall (over-paint cannot be
 undone, so a strong gun must be caught early). The touch-up and the re-plan use the profile corrected by the
 fitted factors; the real gun paints them. Every figure is modelled: the gun (:mod:`paintcam.measure.synth`'s
@@ -34,11 +35,11 @@ CAMERA = functools.partial(Camera, k1=float(os.environ.get("K1", -0.05)))
 # the issue's cases: the dose alone off; then the same with the pattern's width and place off too. The number:
 # how many of the job's last strokes touch up (the strong gun re-plans every layer after the first)
 GUNS = {
-    "weak": (Gun(0.85), 1),
-    "weak, last two strokes": (Gun(0.85), 2),
+    "weak": (Gun(0.85), 2),
+    "weak, the finest stroke alone": (Gun(0.85), 1),
     "strong": (Gun(1.10), 0),
-    "calibrated": (Gun(1.0), 1),
-    "weak, wider, offset": (Gun(0.85, 1.08, (1.5, -1.0)), 1),
+    "calibrated": (Gun(1.0), 2),
+    "weak, wider, offset": (Gun(0.85, 1.08, (1.5, -1.0)), 2),
     "strong, narrower, offset": (Gun(1.10, 0.92, (-1.0, 2.0)), 0),
 }
 ONLY = os.environ.get("ONLY")   # a subset of the cases, separated by ";"
