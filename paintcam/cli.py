@@ -235,7 +235,7 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
                     start_canvas: Path | None = None, from_layer: int | None = None, **rest) -> dict:
     """The keyword arguments of :func:`paintcam.job.plan_job` from the plan options."""
     from .job import MotionOptions, StartCanvas, StationOptions
-    from .measure import read_measured
+    from .measure import measured_figures, read_measured
     from .plan import AutoSettings
 
     start = None
@@ -244,7 +244,8 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
         if "px_per_mm" in rest and abs(ppm - rest["px_per_mm"]) > 1e-9:
             raise click.BadParameter(f"{start_canvas} was measured at {ppm:g} px/mm; plan at the same --px-per-mm",
                                      param_hint="'--start-canvas'")
-        start = StartCanvas(intensity, 1 if from_layer is None else from_layer, str(start_canvas))
+        start = StartCanvas(intensity, 1 if from_layer is None else from_layer, str(start_canvas),
+                            measured_figures(start_canvas) or None)
     elif from_layer is not None:
         raise click.BadParameter("needs --start-canvas (the measured wall to start from)", param_hint="'--from-layer'")
 
@@ -629,9 +630,12 @@ def _photo_options(f):
               help="The measured canvas to write (.npz); a picture of it is written beside it (.png).")
 @click.option("--after-layer", type=int, default=None,
               help="The photo was taken after this layer (1-based) [default: after the last].")
+@click.option("--update-profile", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Also write the job's spray profile corrected by the fitted dose and sigma (.toml) here, for "
+                   "later jobs with this gun.")
 @_photo_options
-def measure_cmd(photo: Path, job_dir: Path, out: Path, after_layer: int | None, bare_photo: Path | None,
-                bound_mm: float, tone_curve: str | None) -> None:
+def measure_cmd(photo: Path, job_dir: Path, out: Path, after_layer: int | None, update_profile: Path | None,
+                bare_photo: Path | None, bound_mm: float, tone_curve: str | None) -> None:
     """Measure the paint on the wall from PHOTO (JPEG or PNG, sRGB): find the ArUco markers, register the
     photo to the canvas (a homography and a radial lens term; the residual in mm), correct the light, turn
     grey levels into paint intensity (0 bare wall, 1 saturated) with the step wedge, and compare with the
@@ -643,7 +647,7 @@ def measure_cmd(photo: Path, job_dir: Path, out: Path, after_layer: int | None, 
 
     if not (bound_mm > 0 and bound_mm < 100):
         raise click.BadParameter(f"must be a positive number of mm, not {bound_mm:g}", param_hint="'--bound-mm'")
-    fig = measure_job(photo, job_dir, out, bare_photo, bound_mm, after_layer, tone_curve)
+    fig = measure_job(photo, job_dir, out, bare_photo, bound_mm, after_layer, tone_curve, update_profile)
     summaries.measure_summary(fig, out)
     for warning in fig["warnings"]:
         _say(f"paintcam: warning: {warning}")

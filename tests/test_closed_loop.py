@@ -160,8 +160,10 @@ def test_markers_measure_and_touchup_from_the_command_line(job_dir, tmp_path, ca
     assert len(list(sheet.glob("marker-*.png"))) == 6
     photo, _ = _shot_of(job_dir, Gun(0.85), tmp_path)
     measured = tmp_path / "m" / "measured.npz"
-    assert main(["measure", str(photo), "--job", str(job_dir), "-o", str(measured)]) == 0
+    assert main(["measure", str(photo), "--job", str(job_dir), "-o", str(measured), "--update-profile",
+                 str(tmp_path / "measured-gun.toml")]) == 0
     assert measured.is_file() and measured.with_suffix(".png").is_file()
+    assert load_profile(tmp_path / "measured-gun.toml").peak_rate_per_s == pytest.approx(0.255, rel=0.03)
     text = capsys.readouterr().out
     assert "dose x 0.8" in text
     out = tmp_path / "touch"
@@ -182,7 +184,9 @@ def test_markers_measure_and_touchup_from_the_command_line(job_dir, tmp_path, ca
     assert main(["plan", str(data_dir("samples") / "cameraman.png"), "-o", str(again), "--width-mm", "240",
                  "--strokes-mm", "27,9", "--start-canvas", str(measured), "--from-layer", "2", "--no-motion",
                  "-q"]) == 0
-    assert json.loads((again / "report.json").read_text())["closed_loop"]["from_layer"] == 2
+    again_cl = json.loads((again / "report.json").read_text())["closed_loop"]
+    assert again_cl["from_layer"] == 2
+    assert again_cl["measurement"]["gun"]["dose_factor"] == pytest.approx(0.85, rel=0.03)
 
 
 def test_the_samples_photo_measures_a_gun_fifteen_percent_weak(job_dir, tmp_path, capsys):

@@ -154,17 +154,38 @@ def _figures(measured: Measured, gun, done: int) -> dict[str, Any]:
     return {**measured.figures(), "after_layer": done, "gun": gun.as_dict(), "warnings": warnings}
 
 
+def _corrected_text(job: Path, photo: str | Path, report: dict[str, Any], plan, gun, done: int) -> tuple[str, Any]:
+    """The job's spray profile corrected by the fitted gun (TOML text), and the calibrated profile."""
+    source = profile_path(report.get("spray", plan.spray_name))
+    profile = load_profile(source)
+    note = (f"{profile.name} corrected by paintcam from a photo of job '{job}' ({photo}):\n"
+            f"dose x {gun.dose_factor:.4f}, sigma x {gun.sigma_factor:.4f} (fitted over layers 1-{done}; "
+            f"RMSE {gun.rmse_calibrated:.4f} -> {gun.rmse_fitted:.4f})")
+    return corrected_profile_text(source.read_text(encoding="utf-8"), gun.dose_factor, gun.sigma_factor,
+                                  f"{profile.name}-corrected", note), profile
+
+
+def _check_writable(update_profile: str | Path | None) -> None:
+    if update_profile is not None:
+        where = Path(update_profile).absolute().parent
+        if not (where.is_dir() and os.access(where, os.W_OK)):
+            raise InputError(f"--update-profile {update_profile}: its folder {where} is not a writable folder")
+
+
 def measure_job(photo: str | Path, job_dir: str | Path, out: str | Path, bare_photo: str | Path | None = None,
                 bound_mm: float = 0.5, after_layer: int | None = None,
-                curve: str | Path | None = None) -> dict[str, Any]:
+                curve: str | Path | None = None, update_profile: str | Path | None = None) -> dict[str, Any]:
     """``paintcam measure``: ``photo`` of the wall of the job in ``job_dir`` -> ``out`` (``measured.npz``: the
     intensity on the job's grid, canvas frame) and ``measured.png`` beside it. ``after_layer``: the photo was
-    taken after this layer (default: after the last). Returns the figures (also in the npz)."""
+    taken after this layer (default: after the last); ``update_profile``: also write the job's spray profile
+    corrected by the fitted gun there. Returns the figures (also in the npz)."""
     job = Path(job_dir)
     out = Path(out)
     if out.suffix != ".npz":
         raise InputError(f"-o {out}: give a .npz file to write")
+    _check_writable(update_profile)
     measured, gun, report, plan, done = _measure(photo, job, bare_photo, bound_mm, after_layer, tone_curve(curve))
+    text = _corrected_text(job, photo, report, plan, gun, done)[0] if update_profile is not None else None
     out.parent.mkdir(parents=True, exist_ok=True)
     figures = _figures(measured, gun, done)
     target = _target_canvas(job)
@@ -173,6 +194,8 @@ def measure_job(photo: str | Path, job_dir: str | Path, out: str | Path, bare_ph
 
     write_figure(out.with_suffix(".png"), plots.measured_figure(plan, target, planned, measured.intensity, figures))
     measured.write(out, figures)
+    if text is not None:
+        atomic_write_bytes(update_profile, text.encode("utf-8"))
     return figures
 
 
@@ -192,6 +215,7 @@ def touchup_job(job_dir: str | Path, photo: str | Path, out_dir: str | Path, bar
     out = Path(out_dir)
     _one_piece(_report(job), job, "paintcam touchup")
     _check_output_dir(out)
+    _check_writable(update_profile)
     base = read_plan(job / "plan.npz")
     n = len(base.layers)
     if from_layer is not None and not 2 <= from_layer <= n:
@@ -203,17 +227,10 @@ def touchup_job(job_dir: str | Path, photo: str | Path, out_dir: str | Path, bar
         progress("measuring the photo", 0.02)
     measured, gun, report, plan, done = _measure(photo, job, bare_photo, bound_mm,
                                                  None if from_layer is None else from_layer - 1, tone_curve(curve))
-    spray = report.get("spray", plan.spray_name)
-    source = profile_path(spray)
-    profile = load_profile(source)
     notes = []
-    text = None
-    if correct:
-        note = (f"{profile.name} corrected by paintcam touchup from a photo of job '{job}' ({photo}):\n"
-                f"dose x {gun.dose_factor:.4f}, sigma x {gun.sigma_factor:.4f} (fitted over layers 1-{done}; "
-                f"RMSE {gun.rmse_calibrated:.4f} -> {gun.rmse_fitted:.4f})")
-        text = corrected_profile_text(source.read_text(encoding="utf-8"), gun.dose_factor, gun.sigma_factor,
-                                      f"{profile.name}-corrected", note)
+    text, profile = _corrected_text(job, photo, report, plan, gun, done)
+    if not correct:
+        text = None
     first = from_layer if from_layer is not None else n - layers + 1
     start = StartCanvas(measured.intensity, first, str(photo))
     motion = motion or MotionOptions()
@@ -223,10 +240,6 @@ def touchup_job(job_dir: str | Path, photo: str | Path, out_dir: str | Path, bar
     the_cell = job_cell(report, job) if motion.enabled else None
     settings, motion, cell_notes = _cell_painting(the_cell, base.settings, motion)
     target = _target_canvas(job)
-    if update_profile is not None:
-        where = Path(update_profile).absolute().parent
-        if not (where.is_dir() and os.access(where, os.W_OK)):
-            raise InputError(f"--update-profile {update_profile}: its folder {where} is not a writable folder")
     files: tuple[tuple[str, bytes], ...] = ()
     if text is not None:
         with tempfile.TemporaryDirectory() as tmp:   # read back through the loader: the file is checked

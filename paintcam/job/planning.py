@@ -57,6 +57,7 @@ class StartCanvas:
     intensity: np.ndarray
     from_layer: int = 1
     source: str = ""
+    measurement: dict[str, Any] | None = None   # how it was measured (registration, photometry, the gun)
 
 
 def _residual(target: Target, start: StartCanvas, settings: PlanSettings,
@@ -91,7 +92,7 @@ def _with_closed_loop(job: FinishedJob, original: Target, start: StartCanvas) ->
     at_target = measured >= original.intensity + TOLERANCE
     report = dict(job.report)
     report["closed_loop"] = {
-        "start_canvas": start.source, "from_layer": start.from_layer,
+        "start_canvas": start.source, "from_layer": start.from_layer, "measurement": start.measurement,
         "measured": quality(measured, original.intensity).as_dict(),
         "predicted": quality(predicted, original.intensity).as_dict(),
         "added_where_already_at_target": {

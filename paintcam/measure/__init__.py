@@ -25,7 +25,7 @@ from __future__ import annotations
 from .gun import GunFit, corrected_profile, fit_gun, paint_with, plan_with_gun
 from .layout import DICTIONARY, WEDGE_LEVELS, Layout, Marker, WedgeStep, default_layout
 from .markers import marker_image, placement_lines, write_markers
-from .measure import Measured, measure_photo, read_measured
+from .measure import Measured, measure_photo, measured_figures, read_measured
 from .photometry import Photometry, WedgeFit, linearise, measure_intensity, unpainted_mask
 from .register import Registration, detect_markers, photo_scale_px_per_mm, register, warp_to_canvas
 from .synth import Camera, Gun, Shot, Wall, paint_wall, photograph, project, real_stroke
@@ -34,6 +34,6 @@ __all__ = [
     "DICTIONARY", "WEDGE_LEVELS", "Camera", "Gun", "GunFit", "Layout", "Marker", "Measured", "Photometry",
     "Registration", "Shot", "Wall", "WedgeFit", "WedgeStep", "corrected_profile", "default_layout", "detect_markers", "fit_gun",
     "linearise", "marker_image", "measure_intensity", "measure_photo", "paint_wall", "paint_with",
-    "photo_scale_px_per_mm", "photograph", "placement_lines", "plan_with_gun", "project", "read_measured",
+    "measured_figures", "photo_scale_px_per_mm", "photograph", "placement_lines", "plan_with_gun", "project", "read_measured",
     "real_stroke", "register", "unpainted_mask", "warp_to_canvas", "write_markers",
 ]

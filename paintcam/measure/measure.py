@@ -24,7 +24,7 @@ from .layout import Layout
 from .photometry import Photometry, _nan_blur, crop_to_picture, measure_intensity, unpainted_mask
 from .register import Registration, photo_scale_px_per_mm, register, warp_to_canvas
 
-__all__ = ["FORMAT", "Measured", "measure_photo", "read_measured"]
+__all__ = ["FORMAT", "Measured", "measure_photo", "measured_figures", "read_measured"]
 
 FORMAT = "paintcam-measured-1"
 # paint on the wall has no detail finer than the finest stroke (a Gaussian of its sigma): smoothing the
@@ -77,6 +77,15 @@ def read_measured(path: str | Path) -> tuple[np.ndarray, float]:
     if finite.size and (finite.min() < -1e-6 or finite.max() > 1 + 1e-6):
         raise InputError(f"measured canvas '{path}': intensities outside 0-1")
     return intensity, ppm
+
+
+def measured_figures(path: str | Path) -> dict[str, Any]:
+    """The figures a ``measured.npz`` was written with (registration, photometry, the gun): {} if none."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return dict(json.loads(str(z["meta"]))) if "meta" in z else {}
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"measured canvas '{path}': cannot be read ({exc})") from None
 
 
 def _grid(layout: Layout, ppm: float) -> tuple[tuple[float, float], tuple[int, int]]:
