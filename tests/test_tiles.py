@@ -18,7 +18,8 @@ import pytest
 
 from paintcam.base import InputError, ResourceError
 from paintcam.cli import main
-from paintcam.plan import PlanSettings, TileGrid, load_profile, make_target, plan, plan_tiled, quality, simulate
+from paintcam.plan import (PlanSettings, TileGrid, load_profile, make_target, plan, plan_tiled, quality, simulate,
+                           stitch)
 from paintcam.plan.canvas import deposit
 from paintcam.plan.spray import stroke_kernel
 from paintcam.plan.tiles import halo_px
@@ -285,6 +286,37 @@ def test_a_grid_of_stations_from_the_command_line(capsys, tmp_path):
     for s in st:
         sub = json.loads((out / s["folder"] / "report.json").read_text())
         assert sub["station"]["y0_mm"] == s["y0_mm"] and (out / s["folder"] / "motion.npz").exists()
+    # the wall's figures are the tiles' sums; they are the figures of its canvas, made here whole
+    from paintcam.job.planfile import read_plan
+    from paintcam.job.wall import seam_figures
+    from paintcam.plan import Station, load_gray
+
+    target = make_target(load_gray(SAMPLE), 240).intensity
+    stations = [Station(s["x0_mm"], s["x1_mm"], read_plan(out / s["folder"] / "plan.npz"), y0_mm=s["y0_mm"],
+                        y1_mm=s["y1_mm"]) for s in st]
+    wall = stitch(stations, target.shape, 1.0)
+    whole = quality(wall, target).as_dict()
+    for key, value in report["quality"].items():
+        assert value == pytest.approx(whole[key], rel=1e-5, abs=1e-9), key
+    seams = seam_figures(target, wall, 1.0, report["seams"]["bands_mm"], report["seams"]["y_bands_mm"])
+    for key in ("rmse_in_seams", "rmse_elsewhere"):
+        assert report["seams"][key] == pytest.approx(seams[key], rel=1e-5), key
+    assert report["ink"] == pytest.approx(float(target.sum()), rel=1e-5)
+    assert cv2.imread(str(out / "preview.png"), cv2.IMREAD_UNCHANGED).shape == target.shape
+
+
+@pytest.mark.parametrize("width_mm", [120, 512, 700])     # reduced, the picture's own size, enlarged
+def test_a_tile_of_the_target_is_the_whole_targets_part(width_mm):
+    from paintcam.plan import load_gray
+    from paintcam.plan.target import canvas_region
+
+    gray = load_gray(SAMPLE)
+    whole = make_target(gray, width_mm).intensity
+    h, w = whole.shape
+    for region in ((0, h, 0, w), (7, h // 2, 13, w - 3), (h - 40, h, w - 50, w)):
+        part = canvas_region(gray, (h, w), region)
+        y0, y1, x0, x1 = region
+        np.testing.assert_allclose(part, whole[y0:y1, x0:x1], atol=3e-5)
 
 
 def test_grid_station_options_are_one_line_each(capsys, tmp_path):

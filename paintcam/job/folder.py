@@ -292,19 +292,21 @@ def _write_plan_folder(out: Path, result: Plan, target: np.ndarray, canvases: li
         files.append(path.name)
 
     # the paths pictures are drawn in a second process meanwhile (2 s of the 20 s of an 800 mm plan);
-    # fork shares the plan without copying it
-    pool = None
-    try:
-        import multiprocessing
+    # fork shares the plan without copying it. Not in a daemon process (a Dask worker's station): it may
+    # have no children
+    import multiprocessing
 
-        from ..base import die_with_parent
+    pool = paths_job = None
+    if not multiprocessing.current_process().daemon:
+        try:
+            from ..base import die_with_parent
 
-        # a killed command's drawer must not write on into the folder the next command writes
-        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"), initializer=die_with_parent,
-                                   initargs=(os.getpid(),))
-        paths_job = pool.submit(_paths_pictures, out, result, target, canvases)
-    except (OSError, ValueError):
-        paths_job = None
+            # a killed command's drawer must not write on into the folder the next command writes
+            pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"),
+                                       initializer=die_with_parent, initargs=(os.getpid(),))
+            paths_job = pool.submit(_paths_pictures, out, result, target, canvases)
+        except (OSError, ValueError):
+            paths_job = None
     keep(write_png(out / "target.png", plots.to_gray16(_reduced(target))))
     final = canvases[-1] if canvases else np.zeros_like(target)
     keep(write_png(out / "preview.png", plots.to_gray8(_reduced(final))))

@@ -19,6 +19,7 @@ from ..base import InputError, read_image
 from ..plan import (
     TOLERANCE,
     AutoSettings,
+    PictureTarget,
     SprayProfile,
     Target,
     PlanSettings,
@@ -31,6 +32,7 @@ from ..plan import (
     quality,
     reference_raster,
     validate_auto,
+    target_shape,
     validate_settings,
 )
 from .folder import (
@@ -44,7 +46,7 @@ from .folder import (
     finish_job,
     write_job,
 )
-from .wall import StationOptions, plan_grid_wall, plan_wall, validate_stations
+from .wall import StationOptions, plan_grid_wall, plan_tiled_wall, plan_wall, station_seams, validate_stations
 
 __all__ = ["StartCanvas", "TileOptions", "plan_job", "plan_target_job"]
 
@@ -156,17 +158,25 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
     _check_output_dir(out)
     picture = read_image(image)  # checked: size before decoding, finite pixels, EXIF orientation
     gray = load_gray(picture)
-    target = make_target(gray, float(gray.shape[1]) if width_mm is None else width_mm, px_per_mm)
     source = {"image": str(image), "image_orientation": picture.orientation_report()}
     if stations is not None and start is not None:
         raise InputError("--start-canvas: a wall in stations cannot start from a measured canvas yet; plan "
                          "it in one piece")
-    if tiles is not None and stations is not None and not stations.grid:
-        stations = dataclasses.replace(stations, overlap_mm=0.0, grid=True)
+    width = float(gray.shape[1]) if width_mm is None else width_mm
+    if tiles is not None and stations is not None:
+        # a wall by tiles: the workers make the target tile by tile; no canvas is made whole here
+        if not stations.grid:
+            stations = dataclasses.replace(stations, overlap_mm=0.0, grid=True)
+        h, w = target_shape(gray.shape, width, px_per_mm)
+        from ..base import open_cluster
+
+        with open_cluster(tiles.scheduler, tiles.workers) as client:
+            return _tiled_wall(out, PictureTarget(gray, h, w, float(px_per_mm)), profile, settings, stations,
+                               the_cell, motion, source, tiles, client, progress, started)
+    target = make_target(gray, width, px_per_mm)
     if tiles is None:
         if stations is not None and stations.grid:
-            return _grid_wall(out, target, profile, settings, stations, the_cell, motion, source, None, None,
-                              progress, started)
+            return _grid_wall(out, target, profile, settings, stations, the_cell, motion, source, progress, started)
         if stations is not None:
             return plan_wall(out, target, profile, settings, stations, the_cell, motion, compare_raster,
                              source, progress, started)
@@ -175,24 +185,44 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
     from ..base import open_cluster
 
     with open_cluster(tiles.scheduler, tiles.workers) as client:
-        if stations is not None:
-            return _grid_wall(out, target, profile, settings, stations, the_cell, motion, source, tiles, client,
-                              progress, started)
         return plan_target_job(target, out, profile, settings, the_cell, motion, cell_notes, source,
                                compare_raster, progress, auto, start, started, tiles=(tiles, client))
 
 
 def _grid_wall(out: Path, target: Target, profile: SprayProfile, settings: PlanSettings, stations: StationOptions,
-               the_cell: Any, motion: MotionOptions, source: dict[str, Any], tiles: TileOptions | None, client: Any,
-               progress: Progress | None, started: float) -> dict[str, Any]:
-    """A wall planned whole (by tiles on ``client`` with ``tiles``), then cut into a grid of stations."""
-    extra: dict[str, Any] = dict(source)
+               the_cell: Any, motion: MotionOptions, source: dict[str, Any], progress: Progress | None,
+               started: float) -> dict[str, Any]:
+    """A wall planned whole, then cut into a grid of stations."""
     plan_progress = None if progress is None else (lambda what, f: progress(f"wall: {what}", 0.7 * f))
-    if tiles is not None:
-        wall_plan, extra["tiles"] = _plan_tiles(target, profile, settings, tiles, out, client, plan_progress)
-    else:
-        wall_plan = plan(target, profile, settings, progress=plan_progress)
-    return plan_grid_wall(out, target, wall_plan, stations, the_cell, motion, extra, progress, started, client)
+    wall_plan = plan(target, profile, settings, progress=plan_progress)
+    return plan_grid_wall(out, target, wall_plan, stations, the_cell, motion, dict(source), progress, started)
+
+
+def _tiled_wall(out: Path, target: PictureTarget, profile: SprayProfile, settings: PlanSettings,
+                stations: StationOptions, the_cell: Any, motion: MotionOptions, source: dict[str, Any],
+                tiles: TileOptions, client: Any, progress: Progress | None, started: float) -> dict[str, Any]:
+    """A wall planned by tiles on ``client``, then cut into a grid of stations, each moved, checked and
+    written on the cluster (:func:`paintcam.job.wall.plan_tiled_wall`); the tile files beside ``out`` are
+    removed at the end."""
+    import shutil
+
+    from ..plan import plan_tiled, station_grid
+
+    extra: dict[str, Any] = dict(source)
+    ppm = target.px_per_mm
+    rects = station_grid(target.width / ppm, target.height / ppm, stations.width_mm, stations.height_mm)
+    reach = max(profile.stroke_for_diameter(d).radius_mm for d in settings.strokes_mm)
+    bands, y_bands = station_seams(rects, reach)
+    bands_px = (tuple((a * ppm, b * ppm) for a, b in bands), tuple((a * ppm, b * ppm) for a, b in y_bands))
+    plan_progress = None if progress is None else (lambda what, f: progress(f"wall: {what}", 0.7 * f))
+    work = out.parent / f".{out.name}.tiles"
+    try:
+        wall_plan, record = plan_tiled(target, profile, settings, tiles.tile_px, client, work, tiles.sweeps,
+                                       tiles.tol, plan_progress, bands_px=bands_px)
+        extra["tiles"] = record.as_dict()
+        return plan_tiled_wall(out, wall_plan, record, stations, the_cell, motion, client, extra, progress, started)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 def _validate_tiles(tiles: TileOptions, settings: PlanSettings, auto: AutoSettings | None,

@@ -32,9 +32,8 @@ from ..plan import (AutoSettings, Plan, PlanSettings, SprayProfile, Station, Tar
                     reference_raster, simulate, split_plan, station_grid, stitch)
 from .folder import _baseline, _peak_rss_mb, _reduced, finish_job, write_job
 
-__all__ = ["DEFAULT_OVERLAP_MM", "StationOptions", "is_wall", "plan_grid_wall", "plan_wall", "seam_figures",
-           "station_dirs",
-           "validate_stations"]
+__all__ = ["DEFAULT_OVERLAP_MM", "StationOptions", "is_wall", "plan_grid_wall", "plan_tiled_wall", "plan_wall",
+           "seam_figures", "station_dirs", "station_seams", "validate_stations"]
 
 Progress = Callable[[str, float], None]
 DEFAULT_OVERLAP_MM = 300.0
@@ -195,15 +194,7 @@ def plan_grid_wall(out: Path, target: Target, wall_plan: Plan, opts: StationOpti
                    for sp, sub, sub_extra in jobs]
         finished = []
         for k, f in enumerate(futures):
-            try:
-                finished.append(f.result())
-            except InputError:
-                raise
-            except Exception as e:  # one line naming the station
-                reason = str(e).splitlines()[0] if str(e) else ""
-                raise ResourceError(f"station {k + 1} ({stations[k].x0_mm:.0f}-{stations[k].x1_mm:.0f} x "
-                                    f"{stations[k].y0_mm:.0f}-{stations[k].y1_mm:.0f} mm): its motion failed: "
-                                    f"{type(e).__name__}{': ' + reason if reason else ''}") from None
+            finished.append(_station_result(f, k, stations[k]))
             if progress:
                 progress(f"motion: station {k + 1}/{n} done", 0.75 + 0.2 * (k + 1) / n)
     else:
@@ -212,16 +203,120 @@ def plan_grid_wall(out: Path, target: Target, wall_plan: Plan, opts: StationOpti
                                (lambda what, f, k=k: progress(f"station {k + 1}/{n}: motion: {what}",
                                                               0.75 + 0.2 * (k + f) / n)))
                     for k, (sp, sub, sub_extra) in enumerate(jobs)]
-    xs = sorted({x for r in rects for x in (r[0], r[1])})[1:-1]
-    ys = sorted({y for r in rects for y in (r[2], r[3])})[1:-1]
     reach = max((la.stroke.radius_mm for la in wall_plan.layers), default=0.0)
-    bands = [(x - reach, x + reach) for x in xs]
-    y_bands = [(y - reach, y + reach) for y in ys]
-    title = (f"{n} station(s), {len(ys) + 1} row(s) of {len(xs) + 1}, at most {opts.width_mm:g} x "
+    bands, y_bands = station_seams(rects, reach)
+    title = (f"{n} station(s), {len(y_bands) + 1} row(s) of {len(bands) + 1}, at most {opts.width_mm:g} x "
              f"{(opts.height_mm or h / ppm):g} mm, the wall planned whole\nseams: within {reach:g} mm (the largest "
              f"stroke's radius) of a station's edge")
     return _write_wall(out, target, stations, finished, wall_plan.settings, opts, extra or {}, bands, y_bands,
                        title, started, progress)
+
+
+def station_seams(rects_mm: list[tuple[float, float, float, float]], reach_mm: float
+                  ) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
+    """The seam bands (mm) of a grid of station rectangles: within ``reach_mm`` (the largest stroke's
+    radius) of an edge two stations share, as columns and as rows."""
+    xs = sorted({x for r in rects_mm for x in (r[0], r[1])})[1:-1]
+    ys = sorted({y for r in rects_mm for y in (r[2], r[3])})[1:-1]
+    return [(x - reach_mm, x + reach_mm) for x in xs], [(y - reach_mm, y + reach_mm) for y in ys]
+
+
+def _tiled_station(sp: Plan, origin_px: tuple[int, int], folder: str, grid: Any, cell: Any, motion: Any,
+                   extra: dict[str, Any], out_dir: str) -> dict[str, Any]:
+    """One station of a tiled wall, on a worker: its target (the wall's target on its rectangle, less the
+    other stations' paint there: both read from the tile files), motion and checks, and its job folder
+    written to ``out_dir``; returns its report."""
+    from ..plan import tile_region
+
+    i0, j0 = origin_px
+    region = (i0, i0 + sp.height_px, j0, j0 + sp.width_px)
+    own = simulate(sp)[-1] if sp.layers else np.zeros((sp.height_px, sp.width_px), np.float32)
+    others = np.minimum(tile_region(folder, grid, "canvas", region), 1.0) - own
+    sub = Target(np.maximum(tile_region(folder, grid, "target", region) - np.maximum(others, 0), 0.0
+                            ).astype(np.float32), sp.px_per_mm)
+    return write_job(out_dir, finish_job(sp, sub, cell, motion, extra))
+
+
+def plan_tiled_wall(out: Path, wall_plan: Plan, record: Any, opts: StationOptions, cell: Any, motion: Any,
+                    client: Any, extra: dict[str, Any] | None = None, progress: Progress | None = None,
+                    started: float | None = None) -> dict[str, Any]:
+    """:func:`plan_grid_wall` for a wall planned by tiles (``record``: its
+    :class:`paintcam.plan.TiledRecord`, whose tile files are still in ``record.folder``): the wall's target
+    and canvas stay in the tile files. Each station reads its part of them on a worker and writes its own
+    job folder there; the wall's quality and seams are the tiles' sums (``plan_tiled``'s ``bands_px`` must
+    be this grid's :func:`station_seams`), and its pictures are assembled from the tiles at their reduced
+    size. The client never holds a canvas."""
+    from ..plan import tile_canvas
+    from .report import picture_scale
+
+    started = time.perf_counter() if started is None else started
+    ppm = wall_plan.px_per_mm
+    h, w = wall_plan.height_px, wall_plan.width_px
+    rects = station_grid(w / ppm, h / ppm, opts.width_mm, opts.height_mm)
+    plans = split_plan(wall_plan, rects)
+    reach = max((la.stroke.radius_mm for la in wall_plan.layers), default=0.0)
+    bands, y_bands = station_seams(rects, reach)
+    n = len(plans)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = temp_folder_for(out / "stations")
+    tmp.mkdir(parents=True, exist_ok=True)
+    if progress:
+        progress(f"motion of {n} station(s) on the cluster", 0.75)
+    try:
+        futures, stations = [], []
+        for k, ((x0, x1, y0, y1), sp) in enumerate(zip(rects, plans)):
+            i0, j0 = round(y0 * ppm), round(x0 * ppm)
+            st = Station(j0 / ppm, (j0 + sp.width_px) / ppm, sp, None, 0.0, i0 / ppm, (i0 + sp.height_px) / ppm)
+            stations.append(st)
+            sub_extra: dict[str, Any] = dict(extra or {})
+            sub_extra["station"] = {"index": k + 1, "of": n, "x0_mm": st.x0_mm, "x1_mm": st.x1_mm,
+                                    "y0_mm": st.y0_mm, "y1_mm": st.y1_mm, "wall": "../.."}
+            futures.append(submit(client, _tiled_station, sp, (i0, j0), record.folder, record.grid, cell, motion,
+                                  sub_extra, str(tmp / f"{k + 1:02d}"), pure=False, retries=1))
+        del plans
+        written = []
+        for k, f in enumerate(futures):
+            written.append(_station_result(f, k, stations[k]))
+            if progress:
+                progress(f"motion: station {k + 1}/{n} done", 0.75 + 0.2 * (k + 1) / n)
+        replace_folder(tmp, out / "stations")
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    entries = [_station_entry(k, st, rep) for k, (st, rep) in enumerate(zip(stations, written))]
+    step = max(1, math.ceil(1.0 / picture_scale((h, w))))
+    q = record.quality
+    sq_all, n_all = q["rmse"] ** 2 * h * w, float(h * w)
+    sq_b, n_b = record.bands["sq"], record.bands["n"]
+    inside = math.sqrt(sq_b / n_b) if n_b else None
+    rest = math.sqrt(max(sq_all - sq_b, 0.0) / (n_all - n_b)) if n_all > n_b else None
+    seams = {"bands_mm": [[float(a), float(b)] for a, b in bands], "rmse_in_seams": inside, "rmse_elsewhere": rest,
+             "seam_to_elsewhere": inside / rest if inside is not None and rest else None,
+             "from": "the tiles' sums (plan.tiles.evaluate_tile)"}
+    if y_bands:
+        seams["y_bands_mm"] = [[float(a), float(b)] for a, b in y_bands]
+    fig = _WallFigures((h, w), ppm, q, seams, record.ink / ppm**2,
+                       tile_canvas(Path(record.folder), record.grid, step, "target"),
+                       tile_canvas(Path(record.folder), record.grid, step))
+    title = (f"{n} station(s), {len(y_bands) + 1} row(s) of {len(bands) + 1}, at most {opts.width_mm:g} x "
+             f"{(opts.height_mm or h / ppm):g} mm, the wall planned by tiles\nseams: within {reach:g} mm (the "
+             f"largest stroke's radius) of a station's edge")
+    if progress:
+        progress("writing the job folder", 0.95)
+    return _wall_folder(out, fig, entries, written, wall_plan.settings, opts, extra or {}, title, True, started,
+                        progress)
+
+
+def _station_result(future: Any, k: int, st: Any) -> Any:
+    """A station's result from the cluster; its failure as one line naming it."""
+    try:
+        return future.result()
+    except InputError:
+        raise
+    except Exception as e:  # one line naming the station
+        reason = str(e).splitlines()[0] if str(e) else ""
+        raise ResourceError(f"station {k + 1} ({st.x0_mm:.0f}-{st.x1_mm:.0f} x {st.y0_mm:.0f}-{st.y1_mm:.0f} mm): "
+                            f"its motion failed: {type(e).__name__}{': ' + reason if reason else ''}") from None
 
 
 def _write_wall(out: Path, target: Target, stations: list, finished: list, settings: PlanSettings,
@@ -229,9 +324,8 @@ def _write_wall(out: Path, target: Target, stations: list, finished: list, setti
                 started: float, progress: Progress | None) -> dict[str, Any]:
     """The wall's folder: every station's job under ``out/stations/NN/``, then the wall's pictures and
     report.json (last)."""
-    from . import plots
+    from ..plan import quality
 
-    n = len(stations)
     shape = target.intensity.shape
     ppm = target.px_per_mm
     wall = stitch(stations, shape, ppm)
@@ -247,19 +341,48 @@ def _write_wall(out: Path, target: Target, stations: list, finished: list, setti
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     entries = [_station_entry(k, st, rep) for k, (st, rep) in enumerate(zip(stations, written))]
-    report = _wall_report(target, wall, settings, opts, entries, written, seams, extra)
+    return _wall_folder(out, _WallFigures(shape, ppm, quality(wall, target.intensity).as_dict(), seams,
+                                          float(target.intensity.sum()) / ppm**2, _reduced(target.intensity),
+                                          _reduced(wall)),
+                        entries, written, settings, opts, extra, title, bool(y_bands), started, progress)
+
+
+@dataclass(frozen=True)
+class _WallFigures:
+    """What the wall's report and pictures need of its target and canvas: the canvas's shape (px) and
+    density, the quality against the target, the seam figures, the ink (mm^2), and both pictures at the
+    size they are written (reduced past MAX_PICTURE_PX)."""
+
+    shape: tuple[int, int]
+    px_per_mm: float
+    quality: dict[str, Any]
+    seams: dict[str, Any]
+    ink_mm2: float
+    target_picture: np.ndarray
+    wall_picture: np.ndarray
+
+
+def _wall_folder(out: Path, fig: _WallFigures, entries: list[dict[str, Any]], written: list[dict[str, Any]],
+                 settings: PlanSettings, opts: StationOptions, extra: dict[str, Any], title: str, grid: bool,
+                 started: float, progress: Progress | None) -> dict[str, Any]:
+    """The wall's pictures and report.json (last), the stations already in ``out/stations``."""
+    from . import plots
+
+    n = len(entries)
+    report = _wall_report(fig, settings, opts, entries, written, extra)
     if n == 1:
-        report["messages"].append(f"the wall ({target.width_mm:g} mm) fits one station of "
+        report["messages"].append(f"the wall ({fig.shape[1] / fig.px_per_mm:g} mm) fits one station of "
                                   f"{opts.width_mm:g} mm: one station, no seam")
     labels = [f"{e['index']:02d}: {e['x0_mm']:.0f}-{e['x1_mm']:.0f} mm, {e['paint_time_s']:,.0f} s"
-              if not y_bands else f"{e['index']:02d}: {e['paint_time_s']:,.0f} s" for e in entries]
-    rs, re_ = seams["rmse_in_seams"], seams["rmse_elsewhere"]
+              if not grid else f"{e['index']:02d}: {e['paint_time_s']:,.0f} s" for e in entries]
+    rs, re_ = fig.seams["rmse_in_seams"], fig.seams["rmse_elsewhere"]
     seam_text = f"; RMSE {rs:.4f} in the seams, {re_:.4f} elsewhere" if rs is not None and re_ is not None else ""
-    files = [write_png(out / "target.png", plots.to_gray16(_reduced(target.intensity))).name,
-             write_png(out / "preview.png", plots.to_gray8(_reduced(wall))).name,
+    scale = fig.wall_picture.shape[1] / fig.shape[1]
+    files = [write_png(out / "target.png", plots.to_gray16(fig.target_picture)).name,
+             write_png(out / "preview.png", plots.to_gray8(fig.wall_picture)).name,
              write_figure(out / "stations.png", plots.stations_figure(
-                 wall, ppm, [(e["x0_mm"], e["x1_mm"]) for e in entries], labels, title + seam_text,
-                 [(e["y0_mm"], e["y1_mm"]) for e in entries])).name]
+                 fig.wall_picture, fig.px_per_mm * scale, [(e["x0_mm"], e["x1_mm"]) for e in entries], labels,
+                 title + seam_text, [(e["y0_mm"], e["y1_mm"]) for e in entries])).name]
     report["files"] = sorted(files + ["report.json", "stations/"])
     report["compute_s"] = time.perf_counter() - started
     report["plan_compute_s"] = report["compute_s"] - sum(
@@ -298,13 +421,10 @@ def _wall_layers(reports: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def _wall_report(target: Target, wall: np.ndarray, settings: PlanSettings,
-                 opts: StationOptions, entries: list[dict[str, Any]], reports: list[dict[str, Any]],
-                 seams: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
-    from ..plan import quality
-
-    h, w = target.intensity.shape
-    ppm = target.px_per_mm
+def _wall_report(fig: _WallFigures, settings: PlanSettings, opts: StationOptions, entries: list[dict[str, Any]],
+                 reports: list[dict[str, Any]], extra: dict[str, Any]) -> dict[str, Any]:
+    h, w = fig.shape
+    ppm = fig.px_per_mm
     travel = sum(r["travel_length_mm"] for r in reports)
     report: dict[str, Any] = {
         "canvas": {"width_mm": w / ppm, "height_mm": h / ppm, "px_per_mm": ppm, "width_px": w, "height_px": h},
@@ -316,9 +436,9 @@ def _wall_report(target: Target, wall: np.ndarray, settings: PlanSettings,
         "paint_time_s": sum(r["paint_time_s"] for r in reports),
         "travel_length_mm": travel,
         "travel_time_s_at_vmax": travel / settings.vmax_mm_s,
-        "ink": float(target.intensity.sum()) / ppm**2,
-        "quality": quality(wall, target.intensity).as_dict(),
-        "seams": seams,
+        "ink": fig.ink_mm2,
+        "quality": fig.quality,
+        "seams": fig.seams,
         "messages": [f"station {e['index']}: {m}" for e, r in zip(entries, reports) for m in r["messages"]],
     }
     if all("execution" in r for r in reports):

@@ -34,8 +34,8 @@ from .planner import (FLOW_PRESETS, MODULATIONS, SOLVERS, STRATEGIES, Layer, Pla
 from .schedule import AutoSettings, Candidate, Choice, choose_schedule, validate_auto
 from .spray import FlowLaw, SprayProfile, Stroke, corrected_profile_text, known_profiles, load_profile, profile_path, stroke_kernel
 from .stations import Station, plan_stations, split_plan, split_stations, station_grid, stitch
-from .target import Target, check_memory, estimate_memory_bytes, load_gray, make_target, missing
-from .tiles import TileGrid, TiledRecord, plan_tiled, tile_canvas, validate_tiles
+from .target import Target, check_memory, estimate_memory_bytes, load_gray, make_target, missing, target_shape
+from .tiles import PictureTarget, TileGrid, TiledRecord, plan_tiled, tile_canvas, tile_region, validate_tiles
 from .timing import DepositOperator, PaperSolverSettings
 
 __all__ = [
@@ -45,5 +45,5 @@ __all__ = [
     "corrected_profile_text", "flow_preset", "gather", "known_profiles", "profile_path", "load_gray", "load_profile", "make_target", "missing", "mm_to_px", "plan", "plan_stations",
     "quality", "reference_raster", "simulate", "splat", "split_plan", "split_stations", "station_grid", "stitch", "stroke_kernel",
     "validate_auto", "validate_settings", "Warm", "free_dwell", "TileGrid", "TiledRecord", "plan_tiled",
-    "tile_canvas", "validate_tiles",
+    "tile_canvas", "validate_tiles", "PictureTarget", "tile_region", "target_shape",
 ]

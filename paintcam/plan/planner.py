@@ -343,8 +343,12 @@ def lsq_paths(target: Target, strokes: list[Stroke], s: PlanSettings, progress: 
               ) -> tuple[list[Toolpath], list[float]]:
     """The lsq solver's lines: per stroke, serpentine lines over the picture's ink (canvas pixels), and their
     spacing in sigmas of the stroke."""
-    ppm = target.px_per_mm
-    mask = region_mask(target.intensity, s.tolerance, None)
+    return lsq_lines(region_mask(target.intensity, s.tolerance, None), strokes, s, target.px_per_mm, progress)
+
+
+def lsq_lines(mask: np.ndarray, strokes: list[Stroke], s: PlanSettings, ppm: float,
+              progress: Progress | None = None) -> tuple[list[Toolpath], list[float]]:
+    """:func:`lsq_paths` from the picture's ink ``mask`` (uint8, 1 = paint) on a grid of ``ppm`` px/mm."""
     paths = []
     spacings = [s.large_spacing_sigma] * (len(strokes) - 1) + [s.spacing_sigma]
     for k, (stroke, spacing) in enumerate(zip(strokes, spacings)):

@@ -16,7 +16,8 @@ import numpy as np
 
 from ..base import InputError, Picture, ResourceError, available_memory_bytes, check_image_file, decode_image
 
-__all__ = ["missing", "Target", "check_memory", "estimate_memory_bytes", "load_gray", "make_target"]
+__all__ = ["missing", "Target", "canvas_region", "check_memory", "estimate_memory_bytes", "load_gray", "make_target",
+           "target_shape"]
 
 # Peak memory of planning, per canvas pixel, measured with benchmarks/scale.py (see docs/benchmarks.md)
 # and rounded up: float32/float64 maps for the canvas, the iteration target, deposits, the solver.
@@ -120,17 +121,23 @@ def check_memory(height_px: int, width_px: int) -> None:
         )
 
 
+def target_shape(image_shape: tuple[int, int], width_mm: float, px_per_mm: float) -> tuple[int, int]:
+    """(height_px, width_px) of the canvas :func:`make_target` makes, the inputs checked (not the memory)."""
+    for name, value in (("--width-mm", width_mm), ("--px-per-mm", px_per_mm)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise InputError(f"{name} must be a positive finite number, not {value!r}")
+    height_px, width_px = canvas_shape(image_shape, width_mm, px_per_mm)
+    if height_px < 2 or width_px < 2:
+        raise InputError(f"canvas would be {width_px}x{height_px} px; raise --width-mm or --px-per-mm")
+    return height_px, width_px
+
+
 def make_target(gray: np.ndarray, width_mm: float, px_per_mm: float = 1.0) -> Target:
     """Resample ``gray`` (row 0 = top, values in [0, 1]) onto the canvas grid and convert to intensity.
 
     ``width_mm``: canvas width; the height follows the picture's aspect ratio. ``px_per_mm``: grid density.
     """
-    for name, value in (("--width-mm", width_mm), ("--px-per-mm", px_per_mm)):
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise InputError(f"{name} must be a positive finite number, not {value!r}")
-    height_px, width_px = canvas_shape(gray.shape, width_mm, px_per_mm)
-    if height_px < 2 or width_px < 2:
-        raise InputError(f"canvas would be {width_px}x{height_px} px; raise --width-mm or --px-per-mm")
+    height_px, width_px = target_shape(gray.shape, width_mm, px_per_mm)
     check_memory(height_px, width_px)
     rows, cols = gray.shape
     if (rows, cols) == (height_px, width_px):
@@ -143,6 +150,33 @@ def make_target(gray: np.ndarray, width_mm: float, px_per_mm: float = 1.0) -> Ta
     intensity = np.ascontiguousarray(np.flipud(intensity), dtype=np.float32)  # row 0 = bottom
     intensity.setflags(write=False)
     return Target(intensity, float(px_per_mm))
+
+
+def canvas_region(gray: np.ndarray, shape: tuple[int, int], region: tuple[int, int, int, int]) -> np.ndarray:
+    """The target's intensity on ``region`` (rows ``y0:y1``, columns ``x0:x1`` of the canvas frame, row 0 at
+    the bottom) of a canvas of ``shape`` (height, width), as :func:`make_target` would give it, without
+    making the whole canvas: an enlarged picture is resampled by ``cv2.remap`` at the points
+    ``cv2.resize`` samples (bicubic, the border replicated; within 3e-5 of it, remap's interpolation
+    table); a reduced one (area
+    averaging) is reduced whole and cut, since it is smaller than the picture already held."""
+    height_px, width_px = shape
+    y0, y1, x0, x1 = region
+    rows, cols = gray.shape
+    g = gray.astype(np.float32)
+    if (rows, cols) == (height_px, width_px):
+        resampled = g[height_px - y1:height_px - y0, x0:x1]
+    elif height_px * width_px < rows * cols:
+        resampled = cv2.resize(g, (width_px, height_px), interpolation=cv2.INTER_AREA)[height_px - y1:height_px - y0,
+                                                                                          x0:x1]
+    else:
+        sx, sy = cols / width_px, rows / height_px
+        mx = ((np.arange(x0, x1, dtype=np.float64) + 0.5) * sx - 0.5).astype(np.float32)
+        my = ((np.arange(height_px - y1, height_px - y0, dtype=np.float64) + 0.5) * sy - 0.5).astype(np.float32)
+        resampled = cv2.remap(g, np.broadcast_to(mx[None, :], (len(my), len(mx))).copy(),
+                              np.broadcast_to(my[:, None], (len(my), len(mx))).copy(), cv2.INTER_CUBIC,
+                              borderMode=cv2.BORDER_REPLICATE)
+    intensity = np.clip(1.0 - resampled, 0.0, 1.0)
+    return np.ascontiguousarray(np.flipud(intensity), dtype=np.float32)
 
 
 def missing(target: Target, canvas: np.ndarray) -> Target:

@@ -50,11 +50,13 @@ import numpy as np
 from ..base import InputError, ResourceError, atomic_write_bytes, cluster_figures, submit
 from .canvas import TOLERANCE, deposit
 from .lsq import LsqRecord, LsqSettings, solve_lsq
-from .planner import Plan, PlanSettings, lsq_paths, lsq_settings, speed_layers, validate_settings
+from .paths import region_mask
+from .planner import Plan, PlanSettings, lsq_lines, lsq_settings, speed_layers, validate_settings
 from .spray import SprayProfile, Stroke, stroke_kernel
-from .target import Target
+from .target import Target, canvas_region
 
-__all__ = ["TileGrid", "TiledRecord", "halo_px", "plan_tiled", "predicted_wall_s", "tile_canvas", "validate_tiles"]
+__all__ = ["PictureTarget", "TileGrid", "TiledRecord", "halo_px", "plan_tiled", "predicted_wall_s", "tile_canvas",
+           "tile_region", "validate_tiles"]
 
 Progress = Callable[[str, float], None]
 MIN_TILE_PX = 64
@@ -134,6 +136,19 @@ def halo_px(strokes: list[Stroke], spacings_sigma: list[float], px_per_mm: float
                for st, sp in zip(strokes, spacings_sigma))
 
 
+@dataclass(frozen=True)
+class PictureTarget:
+    """A target not made whole: the picture (float gray, row 0 at the top, as :func:`load_gray` gives it)
+    and the canvas it is resampled onto, ``height`` x ``width`` px at ``px_per_mm``. :func:`plan_tiled` has
+    the workers make each tile's target from it (:func:`paintcam.plan.target.canvas_region`), so that
+    neither the client nor a worker holds the whole canvas."""
+
+    gray: np.ndarray
+    height: int
+    width: int
+    px_per_mm: float
+
+
 def validate_tiles(tile_px: int, settings: PlanSettings) -> None:
     if not (isinstance(tile_px, int) and tile_px >= MIN_TILE_PX):
         raise InputError(f"--tile-px must be a whole number of pixels >= {MIN_TILE_PX}, not {tile_px!r}")
@@ -185,6 +200,10 @@ class TiledRecord:
     stop: str = ""
     client: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
+    folder: str = ""                                         # the tile files (the caller removes them)
+    quality: dict[str, float | None] = field(default_factory=dict)   # the final canvas, as Quality.as_dict()
+    bands: dict[str, float] = field(default_factory=dict)    # squared error and pixels in ``bands_px``
+    ink: float = 0.0                                         # the target's sum of intensity (px)
 
     @property
     def peak_worker_bytes(self) -> int:
@@ -252,31 +271,98 @@ def solve_tile(job: TileJob, common: TileCommon) -> dict[str, Any]:
             "peak_rss_bytes": _peak_rss_bytes()}
 
 
+def make_target_tile(gray: np.ndarray, shape: tuple[int, int], grids: tuple[TileGrid, ...], grid: int,
+                     index: tuple[int, int], folder: str, tolerance: float) -> dict[str, Any]:
+    """Write ``target_G_I_J``, the target over tile ``index`` of grid ``grid`` and its halo, made from the
+    picture ``gray`` (:func:`paintcam.plan.target.canvas_region`); for the first grid, also return the
+    tile's core ink mask (``I >= tolerance``, bit-packed) and ink (the sum of its intensity)."""
+    i, j = index
+    g = grids[grid]
+    e0, e1, u0, u1 = g.ext(i, j)
+    target = canvas_region(gray, shape, (e0, e1, u0, u1))
+    _save(Path(folder) / _name("target", grid, i, j), target)
+    if grid != 0:
+        return {"index": index}
+    y0, y1, x0, x1 = g.core(i, j)
+    core = target[y0 - e0:y1 - e0, x0 - u0:x1 - u0]
+    return {"index": index, "mask": np.packbits(core >= tolerance), "ink": float(core.sum(dtype=np.float64))}
+
+
+SSIM_WIN = 7   # paintcam.plan.canvas.quality's window
+
+
 def evaluate_tile(index: tuple[int, int], uvs: tuple[np.ndarray, ...], dwells: tuple[np.ndarray, ...],
-                  common: TileCommon) -> dict[str, float]:
+                  common: TileCommon, full: bool = False,
+                  bands_px: tuple[tuple[tuple[float, float], ...], tuple[tuple[float, float], ...]] = ((), ()),
+                  ) -> dict[str, float]:
     """Tile ``index``'s core canvas (of the first grid; the paint of every point that reaches it, clamped at
-    1) against the target: the misfit of the objective and the squared error, over the seams and elsewhere;
-    writes ``canvas_0_I_J``."""
+    1) against the target: the misfit of the objective and the squared error, over the seams and elsewhere.
+    ``full`` (the last evaluation): also the sums of :func:`paintcam.plan.canvas.quality`'s figures (SSIM
+    from its map over the core and halo, so the tile's border is not a border of the map), the squared
+    error in ``bands_px`` (x bands, y bands: ``[a, b)`` px, whole columns and rows: the seams of a grid of
+    stations), and write ``canvas_0_I_J``, the core's paint unclamped."""
     i, j = index
     g = common.grids[0]
     y0, y1, x0, x1 = g.core(i, j)
-    e0, _, u0, _ = g.ext(i, j)
+    e0, e1, u0, u1 = g.ext(i, j) if full else (y0, y1, x0, x1)
     folder = Path(common.folder)
-    canvas = np.minimum(_paint(uvs, dwells, common.strokes, common.px_per_mm, (y0, x0), (y1 - y0, x1 - x0)), 1.0)
-    target = np.load(folder / _name("target", 0, i, j))[y0 - e0:y1 - e0, x0 - u0:x1 - u0]
+    paint = _paint(uvs, dwells, common.strokes, common.px_per_mm, (e0, u0), (e1 - e0, u1 - u0))
+    canvas_ext = np.minimum(paint, 1.0)
+    t0, _, v0, _ = g.ext(i, j)
+    target_ext = np.load(folder / _name("target", 0, i, j))[e0 - t0:e1 - t0, u0 - v0:u1 - v0]
+    core = (slice(y0 - e0, y1 - e0), slice(x0 - u0, x1 - u0))
+    canvas, target = canvas_ext[core], target_ext[core]
     r = canvas.astype(np.float64) - target
     w = np.where(r > 0, common.lsq.over_weight, 1.0)
     seam = g.seam_mask(i, j)
     sq = r * r
-    _save(folder / _name("canvas", 0, i, j), canvas.astype(np.float32))
-    return {"misfit": float(0.5 * (w * sq).sum() / common.px_per_mm ** 2), "sq": float(sq.sum()),
-            "n": float(sq.size), "sq_seam": float(sq[seam].sum()), "n_seam": float(seam.sum()),
-            "over": float((r > TOLERANCE).sum())}
+    out = {"misfit": float(0.5 * (w * sq).sum() / common.px_per_mm ** 2), "sq": float(sq.sum()),
+           "n": float(sq.size), "sq_seam": float(sq[seam].sum()), "n_seam": float(seam.sum()),
+           "over": float((r > TOLERANCE).sum())}
+    if not full:
+        return out
+    from skimage.metrics import structural_similarity
+
+    _save(folder / _name("canvas", 0, i, j), paint[core].astype(np.float32))
+    out["excess"] = float(np.maximum(r, 0.0).sum())
+    pad = (SSIM_WIN - 1) // 2
+    yy = np.arange(y0, y1)[:, None]
+    xx = np.arange(x0, x1)[None, :]
+    inner = (yy >= pad) & (yy < g.height - pad) & (xx >= pad) & (xx < g.width - pad)
+    if min(canvas_ext.shape) >= SSIM_WIN and inner.any():
+        _, smap = structural_similarity(canvas_ext.astype(np.float64), target_ext.astype(np.float64),
+                                        data_range=1.0, win_size=SSIM_WIN, full=True)
+        out["ssim_sum"], out["ssim_n"] = float(smap[core][inner].sum()), float(inner.sum())
+    cx, cy = (xx + 0.5), (yy + 0.5)
+    band = np.zeros(canvas.shape, bool)
+    for a, b in bands_px[0]:
+        band |= (cx >= a) & (cx < b)
+    for a, b in bands_px[1]:
+        band |= (cy >= a) & (cy < b)
+    out["sq_band"], out["n_band"] = float(sq[band].sum()), float(band.sum())
+    return out
+
+
+def tile_region(folder: str | Path, grid: TileGrid, kind: str, region: tuple[int, int, int, int]) -> np.ndarray:
+    """Rows ``y0:y1`` and columns ``x0:x1`` of the canvas assembled from the first grid's tile files:
+    ``kind`` "target" (written with each tile's halo) or "canvas" (the planned paint, unclamped, written by
+    the last evaluation)."""
+    y0, y1, x0, x1 = region
+    out = np.zeros((y1 - y0, x1 - x0), np.float32)
+    for i, j in grid.indices():
+        c0, c1, d0, d1 = grid.core(i, j)
+        a0, a1, b0, b1 = max(y0, c0), min(y1, c1), max(x0, d0), min(x1, d1)
+        if a0 >= a1 or b0 >= b1:
+            continue
+        f0, _, g0, _ = grid.ext(i, j) if kind == "target" else (c0, c1, d0, d1)
+        tile = np.load(Path(folder) / _name(kind, 0, i, j), mmap_mode="r")
+        out[a0 - y0:a1 - y0, b0 - x0:b1 - x0] = tile[a0 - f0:a1 - f0, b0 - g0:b1 - g0]
+    return out
 
 
 def _pieces(owner: np.ndarray, offsets: np.ndarray, tile: int) -> tuple[np.ndarray, np.ndarray]:
     """The points of one tile (global indices, in order) and where each of its pieces of line starts."""
-    idx = np.flatnonzero(owner == tile)
+    idx = np.flatnonzero(owner == tile).astype(np.int32)
     if len(idx) == 0:
         return idx, np.zeros(1, np.int64)
     path = np.searchsorted(offsets, idx, side="right") - 1
@@ -289,10 +375,11 @@ class _Points:
 
     def __init__(self, xy: list[np.ndarray], grid: TileGrid, reach_px: list[float]):
         self.xy, self.grid, self.reach = xy, grid, reach_px
-        self.owner = [grid.owner(p) for p in xy]
+        # 4-byte indices: the client holds these for every point of a façade (tens of millions)
+        self.owner = [grid.owner(p).astype(np.int32) for p in xy]
         self.by_tile = []
         for o in self.owner:
-            order = np.argsort(o, kind="stable")
+            order = np.argsort(o, kind="stable").astype(np.int32)
             starts = np.searchsorted(o[order], np.arange(grid.rows * grid.cols + 1))
             self.by_tile.append((order, starts))
 
@@ -311,14 +398,19 @@ class _Points:
         return np.sort(idx[keep])
 
 
-def plan_tiled(target: Target, profile: SprayProfile, settings: PlanSettings, tile_px: int, client: Any,
-               folder: Path, sweeps: int = 3, tol: float = 1e-3, progress: Progress | None = None,
-               retries: int = 2) -> tuple[Plan, TiledRecord]:
+def plan_tiled(target: Target | PictureTarget, profile: SprayProfile, settings: PlanSettings, tile_px: int,
+               client: Any, folder: Path, sweeps: int = 3, tol: float = 1e-3, progress: Progress | None = None,
+               retries: int = 2,
+               bands_px: tuple[tuple[tuple[float, float], ...], tuple[tuple[float, float], ...]] = ((), ()),
+               ) -> tuple[Plan, TiledRecord]:
     """Plan ``target`` by tiles of ``tile_px`` on ``client`` (a ``dask.distributed.Client``), the tile files in
-    ``folder`` (made if missing); at most ``sweeps`` sweeps, fewer once the objective changes by less than
-    ``tol`` of itself. Every other sweep runs on the grid shifted by half a tile, whose tiles hold the last
-    sweep's seams inside them. Returns the plan (the lines and dwells of every tile, as one :class:`Plan`)
-    and the record."""
+    ``folder`` (made if missing; left for the caller to remove); at most ``sweeps`` sweeps, fewer once the
+    objective changes by less than ``tol`` of itself. Every other sweep runs on the grid shifted by half a
+    tile, whose tiles hold the last sweep's seams inside them. A :class:`PictureTarget` is made tile by tile
+    on the workers; the client then holds the ink mask the lines are cut from (one byte a pixel), never the
+    target or a canvas. The last evaluation gives the record's ``quality`` of the whole canvas, and its
+    squared error in ``bands_px`` (see :func:`evaluate_tile`). Returns the plan (the lines and dwells of
+    every tile, as one :class:`Plan`) and the record."""
     from dask.distributed import as_completed
 
     started = time.perf_counter()
@@ -328,8 +420,8 @@ def plan_tiled(target: Target, profile: SprayProfile, settings: PlanSettings, ti
         raise InputError(f"--sweeps must be a whole number >= 1, not {sweeps!r}")
     strokes = [profile.stroke_for_diameter(d) for d in settings.strokes_mm]
     ppm = target.px_per_mm
-    paths, spacings = lsq_paths(target, strokes, settings)
-    h, w = target.intensity.shape
+    spacings = [settings.large_spacing_sigma] * (len(strokes) - 1) + [settings.spacing_sigma]
+    h, w = target.intensity.shape if isinstance(target, Target) else (target.height, target.width)
     halo = halo_px(strokes, spacings, ppm)
     grids = (TileGrid(h, w, tile_px, halo), TileGrid(h, w, tile_px, halo, tile_px // 2))
     grid = grids[0]
@@ -342,10 +434,19 @@ def plan_tiled(target: Target, profile: SprayProfile, settings: PlanSettings, ti
     folder.mkdir(parents=True, exist_ok=True)
     for old in folder.glob("*.npy"):
         old.unlink()
-    for gi, g in enumerate(used):
-        for i, j in g.indices():
-            y0, y1, x0, x1 = g.ext(i, j)
-            _save(folder / _name("target", gi, i, j), target.intensity[y0:y1, x0:x1].astype(np.float32))
+    if isinstance(target, Target):
+        for gi, g in enumerate(used):
+            for i, j in g.indices():
+                y0, y1, x0, x1 = g.ext(i, j)
+                _save(folder / _name("target", gi, i, j), target.intensity[y0:y1, x0:x1].astype(np.float32))
+        mask = region_mask(target.intensity, settings.tolerance, None)
+        ink = float(target.intensity.sum(dtype=np.float64))
+    else:
+        if progress:
+            progress("the target's tiles", 0.0)
+        mask, ink = _target_tiles(client, target, used, folder, settings.tolerance, retries)
+    paths, _ = lsq_lines(mask, strokes, settings, ppm)
+    del mask
     lsq = lsq_settings(settings)
     common = TileCommon(used, str(folder), tuple(strokes), ppm, settings.vmax_mm_s * ppm, lsq,
                         (profile.min_on_s, profile.min_off_s))
@@ -361,7 +462,7 @@ def plan_tiled(target: Target, profile: SprayProfile, settings: PlanSettings, ti
     dwells = [np.zeros(len(tp.xy)) for tp in paths]
     ons = [np.zeros(len(tp.xy), bool) for tp in paths]
     free: list[np.ndarray] | None = None
-    record = TiledRecord(grid)
+    record = TiledRecord(grid, folder=str(folder), ink=ink)
     record.client = cluster_figures(client)
     total_tasks = sum(len(used[(k - 1) % len(used)].indices()) for k in range(1, sweeps + 1))
     done = 0
@@ -427,6 +528,11 @@ def plan_tiled(target: Target, profile: SprayProfile, settings: PlanSettings, ti
         last_objective = objective
     if not record.stop:
         record.stop = f"{len(record.sweeps)} sweeps"
+    if progress:
+        progress("the canvas's figures", 1.0)
+    figures = _evaluate(client, shared, grid, binned[0], xy, dwells, full=True, bands_px=bands_px)
+    record.quality = _quality(figures)
+    record.bands = {"sq": figures["sq_band"], "n": figures["n_band"]}
     layers = speed_layers(strokes, paths, spacings, dwells, ons, (), settings, ppm)
     record.wall_s = time.perf_counter() - started
     plan = Plan(w, h, ppm, tuple(layers), settings, profile.name, None)
@@ -437,14 +543,48 @@ WARM_FRACTION = 0.34   # a tile's later sweeps: its free solve from its last one
                        # iterations (as the weight search's warm start, paintcam.plan.schedule)
 
 
+def _target_tiles(client: Any, target: PictureTarget, grids: tuple[TileGrid, ...], folder: Path, tolerance: float,
+                  retries: int) -> tuple[np.ndarray, float]:
+    """Every grid's target tiles, made on the workers from the picture (scattered once); returns the ink
+    mask (uint8, the canvas frame) and the ink."""
+    gray = client.scatter(target.gray, broadcast=True)
+    shape = (target.height, target.width)
+    futures = [submit(client, make_target_tile, gray, shape, grids, gi, ij, str(folder), tolerance, pure=False,
+                      retries=retries) for gi, g in enumerate(grids) for ij in g.indices()]
+    mask = np.zeros(shape, np.uint8)
+    ink = 0.0
+    g = grids[0]
+    for f in futures:
+        out = f.result()
+        if "mask" not in out:
+            continue
+        y0, y1, x0, x1 = g.core(*out["index"])
+        n = (y1 - y0) * (x1 - x0)
+        mask[y0:y1, x0:x1] = np.unpackbits(out["mask"], count=n).reshape(y1 - y0, x1 - x0)
+        ink += out["ink"]
+    return mask, ink
+
+
+def _quality(f: dict[str, float]) -> dict[str, float | None]:
+    """:func:`paintcam.plan.canvas.quality`'s figures (as its ``as_dict``) from the tiles' sums."""
+    mse = f["sq"] / f["n"]
+    return {"rmse": math.sqrt(mse), "psnr_db": None if mse == 0 else 10.0 * math.log10(1.0 / mse),
+            "ssim": f["ssim_sum"] / f["ssim_n"] if f.get("ssim_n") else None,
+            "overpaint_fraction": f["over"] / f["n"], "mean_positive_excess": f["excess"] / f["n"],
+            "gop": f["excess"]}
+
+
 def _evaluate(client: Any, shared: Any, grid: TileGrid, binned: _Points, xy: list[np.ndarray],
-              dwells: list[np.ndarray]) -> dict[str, float]:
+              dwells: list[np.ndarray], full: bool = False,
+              bands_px: tuple[tuple[tuple[float, float], ...], tuple[tuple[float, float], ...]] = ((), ()),
+              ) -> dict[str, float]:
     futures = []
     for i, j in grid.indices():
-        near = [binned.near(k, grid.core(i, j), grid.neighbours(i, j), None) for k in range(len(xy))]
+        region = grid.ext(i, j) if full else grid.core(i, j)
+        near = [binned.near(k, region, grid.neighbours(i, j), None) for k in range(len(xy))]
         futures.append(submit(client, evaluate_tile, (i, j), tuple(xy[k][f] for k, f in enumerate(near)),
                               tuple(dwells[k][f].astype(np.float32) for k, f in enumerate(near)), shared,
-                              pure=False, retries=2))
+                              full, bands_px, pure=False, retries=2))
     total: dict[str, float] = {}
     for f in futures:
         for k, v in f.result().items():
@@ -471,14 +611,16 @@ def predicted_wall_s(tasks: list[dict[str, Any]], workers: int) -> float:
     return total
 
 
-def tile_canvas(folder: Path, grid: TileGrid, step: int = 1) -> np.ndarray:
-    """The canvas assembled from the tiles' ``canvas`` files, every ``step``-th pixel (a reduced picture of
-    a wall too large for one array at full size)."""
+def tile_canvas(folder: Path, grid: TileGrid, step: int = 1, kind: str = "canvas") -> np.ndarray:
+    """The canvas (clamped at 1) or, with ``kind`` "target", the target, assembled from the first grid's
+    tile files at every ``step``-th pixel: a reduced picture of a wall too large for one array at full
+    size."""
     out = np.zeros((math.ceil(grid.height / step), math.ceil(grid.width / step)), np.float32)
     for i, j in grid.indices():
         y0, y1, x0, x1 = grid.core(i, j)
-        c = np.load(Path(folder) / _name("canvas", 0, i, j))
+        f0, _, g0, _ = grid.ext(i, j) if kind == "target" else (y0, y1, x0, x1)
+        c = np.load(Path(folder) / _name(kind, 0, i, j), mmap_mode="r")
         ys = np.arange(math.ceil(y0 / step) * step, y1, step)
         xs = np.arange(math.ceil(x0 / step) * step, x1, step)
-        out[np.ix_(ys // step, xs // step)] = c[np.ix_(ys - y0, xs - x0)]
-    return out
+        out[np.ix_(ys // step, xs // step)] = c[np.ix_(ys - f0, xs - g0)]
+    return np.minimum(out, 1.0) if kind == "canvas" else out
