@@ -16,6 +16,7 @@ import argparse
 import json
 import platform
 import resource
+import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -83,8 +84,11 @@ def main() -> None:
         t_up = time.perf_counter() - t0
         work = Path(f"/tmp/paintcam-bench-tiles-{int(time.time())}")
         t1 = time.perf_counter()
-        tiled, record = plan_tiled(target, profile, settings, args.tile_px, client, work, sweeps=args.sweeps,
-                                   tol=0.0)
+        try:
+            tiled, record = plan_tiled(target, profile, settings, args.tile_px, client, work, sweeps=args.sweeps,
+                                       tol=0.0)
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
         t_tiled = time.perf_counter() - t1
     client_mb = peak_mb()
     c_tiled = simulate(tiled)[-1]

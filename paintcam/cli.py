@@ -231,6 +231,11 @@ _PLAN_OPTIONS = [
     click.option("--sweeps", type=int, default=3, show_default=True,
                   help="With --tile-px: the most sweeps over the tiles (each solves every tile once, its "
                        "neighbours' paint held fixed); fewer once the objective changes by less than 0.1 %."),
+    click.option("--picture-tiles", is_flag=True,
+                  help="With --tile-px: also write the target and the planned canvas at full size, in pieces of at "
+                       "most 4000 x 4000 px (JOB/pictures/, rows counted from the top; report.json "
+                       "'picture_tiles' gives each piece's place in mm). Pictures of a canvas over 4000 px are "
+                       "otherwise written reduced."),
     click.option("--station-overlap-mm", type=float, default=None,
                   help="With --station-width-mm: how far neighbouring stations overlap, in mm; the seam is "
                        f"blended across it. Less than the station width. [default: {DEFAULT_OVERLAP_MM:g}]"),
@@ -253,7 +258,7 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
                     no_motion: bool = False, loop_time_weight: float = MotionSettings.loop_time_weight,
                     start_canvas: Path | None = None, from_layer: int | None = None, tile_px: int | None = None,
                     scheduler: str | None = None, workers: int | None = None, sweeps: int = 3,
-                    station_height_mm: float | None = None, **rest) -> dict:
+                    station_height_mm: float | None = None, picture_tiles: bool = False, **rest) -> dict:
     """The keyword arguments of :func:`paintcam.job.plan_job` from the plan options."""
     from .job import MotionOptions, StartCanvas, StationOptions, TileOptions
     from .measure import measured_figures, read_measured
@@ -284,10 +289,10 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
 
     tiles = None
     if tile_px is not None:
-        tiles = TileOptions(tile_px, scheduler, workers, sweeps)
+        tiles = TileOptions(tile_px, scheduler, workers, sweeps, picture_tiles=picture_tiles)
     else:
         for name, value, default in (("--scheduler", scheduler, None), ("--workers", workers, None),
-                                     ("--sweeps", sweeps, 3)):
+                                     ("--sweeps", sweeps, 3), ("--picture-tiles", picture_tiles, False)):
             if value != default:
                 raise click.BadParameter("needs --tile-px (plan by tiles)", param_hint=f"'{name}'")
 

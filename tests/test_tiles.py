@@ -219,10 +219,13 @@ def test_bad_tile_options_are_one_line_each(small_target, dask_client, tmp_path)
         assert words in str(e.value)
 
 
-def test_plan_by_tiles_from_the_command_line(capsys, tmp_path):
+def test_plan_by_tiles_from_the_command_line(capsys, tmp_path, monkeypatch):
+    import paintcam.job.report as report_module
+
+    monkeypatch.setattr(report_module, "MAX_PICTURE_PX", 200)
     out = tmp_path / "job"
     code, _, err = run(capsys, "plan", SAMPLE, "--width-mm", 240, "--tile-px", 120, "--workers", 2, "--sweeps", 2,
-                       "--no-motion", "-o", out, "-q")
+                       "--no-motion", "--picture-tiles", "-o", out, "-q")
     assert code == 0, err
     report = json.loads((out / "report.json").read_text())
     tiles = report["tiles"]
@@ -230,11 +233,18 @@ def test_plan_by_tiles_from_the_command_line(capsys, tmp_path):
     assert tiles["cluster"]["workers"] == 2
     assert tiles["sweeps"][-1]["rmse"] == pytest.approx(report["quality"]["rmse"], rel=1e-4)
     assert not (tmp_path / ".job.tiles").exists()
+    # one job's full-size pictures in pieces of at most 200 px: 2 x 2, the first row at the top
+    sizes = {(p["x0_mm"], p["y1_mm"]): cv2.imread(str(out / p["preview"]), cv2.IMREAD_UNCHANGED).shape
+             for p in report["picture_tiles"]}
+    assert sizes == {(0, 240): (40, 200), (200, 240): (40, 40), (0, 200): (200, 200), (200, 200): (200, 40)}
+    assert cv2.imread(str(out / "preview.png"), cv2.IMREAD_UNCHANGED).shape == (200, 200)
+    assert all(p["target"] in report["files"] for p in report["picture_tiles"])
 
 
 def test_tile_options_on_the_command_line_are_one_line_each(capsys, tmp_path):
     out = tmp_path / "job"
     cases = [(["--scheduler", "tcp://127.0.0.1:9"], "needs --tile-px"),
+             (["--picture-tiles"], "needs --tile-px"),
              (["--tile-px", "120", "--strokes-mm", "auto"], "--tile-px plans fixed strokes in one job"),
              (["--tile-px", "120", "--station-width-mm", "100", "--station-overlap-mm", "20"], "do not overlap"),
              (["--tile-px", "120", "--scheduler", "tcp://127.0.0.1:9"], "--scheduler tcp://127.0.0.1:9: no Dask "
@@ -270,10 +280,13 @@ def test_a_plan_cut_into_a_grid_of_stations_adds_up_to_it(monolithic):
     np.testing.assert_allclose(wall, simulate(whole)[-1], atol=2e-6)
 
 
-def test_a_grid_of_stations_from_the_command_line(capsys, tmp_path):
+def test_a_grid_of_stations_from_the_command_line(capsys, tmp_path, monkeypatch):
+    import paintcam.job.report as report_module
+
+    monkeypatch.setattr(report_module, "MAX_PICTURE_PX", 100)    # the wall's pictures reduced, and in pieces
     out = tmp_path / "wall"
     code, _, err = run(capsys, "plan", SAMPLE, "--width-mm", 240, "--station-width-mm", 130, "--station-height-mm",
-                       130, "--tile-px", 120, "--workers", 2, "--sweeps", 1, "-o", out, "-q")
+                       130, "--tile-px", 120, "--workers", 2, "--sweeps", 1, "--picture-tiles", "-o", out, "-q")
     assert code == 0, err
     report = json.loads((out / "report.json").read_text())
     st = report["stations"]
@@ -302,7 +315,20 @@ def test_a_grid_of_stations_from_the_command_line(capsys, tmp_path):
     for key in ("rmse_in_seams", "rmse_elsewhere"):
         assert report["seams"][key] == pytest.approx(seams[key], rel=1e-5), key
     assert report["ink"] == pytest.approx(float(target.sum()), rel=1e-5)
-    assert cv2.imread(str(out / "preview.png"), cv2.IMREAD_UNCHANGED).shape == target.shape
+    assert cv2.imread(str(out / "preview.png"), cv2.IMREAD_UNCHANGED).shape == (80, 80)   # every 3rd pixel
+    # --picture-tiles: the full-size pictures in pieces of at most 100 px, rows from the top
+    pieces = report["picture_tiles"]
+    assert len(pieces) == 9 and all(p["preview"] in report["files"] for p in pieces)
+    preview = np.zeros((240, 240), np.uint8)
+    target16 = np.zeros((240, 240), np.uint16)
+    for p in pieces:
+        r0, c0 = round(240 - p["y1_mm"]), round(p["x0_mm"])
+        img = cv2.imread(str(out / p["preview"]), cv2.IMREAD_UNCHANGED)
+        preview[r0:r0 + img.shape[0], c0:c0 + img.shape[1]] = img
+        img = cv2.imread(str(out / p["target"]), cv2.IMREAD_UNCHANGED)
+        target16[r0:r0 + img.shape[0], c0:c0 + img.shape[1]] = img
+    assert np.abs(preview.astype(int) - np.flipud(np.round((1 - np.clip(wall, 0, 1)) * 255))).max() <= 1
+    assert np.abs(target16 / 65535.0 - np.flipud(target)).max() < 1e-4
 
 
 @pytest.mark.parametrize("width_mm", [120, 512, 700])     # reduced, the picture's own size, enlarged

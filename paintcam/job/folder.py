@@ -27,7 +27,7 @@ from ..plan import Plan, PlanSettings, Target, simulate
 from .planfile import write_plan
 from .report import picture_scale, plan_report
 
-__all__ = ["FinishedJob", "MotionOptions", "finish_job", "write_job"]
+__all__ = ["FinishedJob", "MotionOptions", "finish_job", "picture_tile_files", "write_job"]
 
 Progress = Callable[[str, float], None]
 
@@ -271,6 +271,37 @@ def _paths_pictures(out: Path, result: Plan, target: np.ndarray, canvases: list[
         names.append(write_figure(out / f"paths_layer{k + 1}.png", plots.paths_figure(result, k, iti)).name)
         canvas = canvases[k]
     return names
+
+
+def picture_tile_files(shape: tuple[int, int], px_per_mm: float, target: Callable[..., np.ndarray],
+                       canvas: Callable[..., np.ndarray]) -> tuple[list[tuple[str, bytes]], list[dict[str, Any]]]:
+    """The target and the canvas at full size in pieces of at most MAX_PICTURE_PX square (``--picture-tiles``):
+    ``pictures/target_rR_cC.png`` (16 bit) and ``pictures/preview_rR_cC.png`` (8 bit), R counted from the
+    picture's top, as (name, PNG bytes); and the index for report.json (each piece's files and place in mm,
+    canvas frame). ``target`` and ``canvas`` give rows ``y0:y1``, columns ``x0:x1`` of each (canvas frame)."""
+    import cv2
+
+    from . import plots
+    from .report import MAX_PICTURE_PX
+
+    h, w = shape
+    step = MAX_PICTURE_PX
+    rows = math.ceil(h / step)
+    files, index = [], []
+    for bi in range(rows):
+        for bj in range(math.ceil(w / step)):
+            y0, y1, x0, x1 = bi * step, min(h, (bi + 1) * step), bj * step, min(w, (bj + 1) * step)
+            r = rows - 1 - bi
+            names = (f"pictures/target_r{r}_c{bj}.png", f"pictures/preview_r{r}_c{bj}.png")
+            for name, image in zip(names, (plots.to_gray16(target(y0, y1, x0, x1)),
+                                           plots.to_gray8(canvas(y0, y1, x0, x1)))):
+                ok, buf = cv2.imencode(".png", image)
+                if not ok:
+                    raise OSError(f"could not encode {name}")
+                files.append((name, buf.tobytes()))
+            index.append({"target": names[0], "preview": names[1], "x0_mm": x0 / px_per_mm, "x1_mm": x1 / px_per_mm,
+                          "y0_mm": y0 / px_per_mm, "y1_mm": y1 / px_per_mm})
+    return files, index
 
 
 def _reduced(a: np.ndarray) -> np.ndarray:

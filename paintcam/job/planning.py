@@ -44,6 +44,7 @@ from .folder import (
     _check_output_dir,
     _load_cell,
     finish_job,
+    picture_tile_files,
     write_job,
 )
 from .wall import StationOptions, plan_grid_wall, plan_tiled_wall, plan_wall, station_seams, validate_stations
@@ -62,6 +63,7 @@ class TileOptions:
     workers: int | None = None
     sweeps: int = 3
     tol: float = 1e-3
+    picture_tiles: bool = False   # also the target and the canvas at full size, in pieces (JOB/pictures/)
 
 
 @dataclass(frozen=True)
@@ -220,7 +222,8 @@ def _tiled_wall(out: Path, target: PictureTarget, profile: SprayProfile, setting
         wall_plan, record = plan_tiled(target, profile, settings, tiles.tile_px, client, work, tiles.sweeps,
                                        tiles.tol, plan_progress, bands_px=bands_px)
         extra["tiles"] = record.as_dict()
-        return plan_tiled_wall(out, wall_plan, record, stations, the_cell, motion, client, extra, progress, started)
+        return plan_tiled_wall(out, wall_plan, record, stations, the_cell, motion, client, extra, progress, started,
+                               tiles.picture_tiles)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
@@ -314,6 +317,12 @@ def plan_target_job(target: Target, out: Path, profile: SprayProfile, settings: 
                      started=started)
     if start is not None:
         job = _with_closed_loop(job, original, start)
+    if tiles is not None and tiles[0].picture_tiles:
+        names, job.report["picture_tiles"] = picture_tile_files(
+            target.intensity.shape, target.px_per_mm, lambda y0, y1, x0, x1: target.intensity[y0:y1, x0:x1],
+            lambda y0, y1, x0, x1: job.canvases[-1][y0:y1, x0:x1] if job.canvases else
+            np.zeros((y1 - y0, x1 - x0), np.float32))
+        files = tuple(files) + tuple(names)
     if files:
         job = dataclasses.replace(job, files=tuple(files))
     report = write_job(out, job)

@@ -26,11 +26,11 @@ from typing import Any
 
 import numpy as np
 
-from ..base import (InputError, ResourceError, replace_folder, submit, temp_folder_for, write_figure, write_json,
-                    write_png)
+from ..base import (InputError, ResourceError, atomic_write_bytes, replace_folder, submit, temp_folder_for,
+                    write_figure, write_json, write_png)
 from ..plan import (AutoSettings, Plan, PlanSettings, SprayProfile, Station, Target, plan, plan_stations,
                     reference_raster, simulate, split_plan, station_grid, stitch)
-from .folder import _baseline, _peak_rss_mb, _reduced, finish_job, write_job
+from .folder import _baseline, _peak_rss_mb, _reduced, finish_job, picture_tile_files, write_job
 
 __all__ = ["DEFAULT_OVERLAP_MM", "StationOptions", "is_wall", "plan_grid_wall", "plan_tiled_wall", "plan_wall",
            "seam_figures", "station_dirs", "station_seams", "validate_stations"]
@@ -239,14 +239,15 @@ def _tiled_station(sp: Plan, origin_px: tuple[int, int], folder: str, grid: Any,
 
 def plan_tiled_wall(out: Path, wall_plan: Plan, record: Any, opts: StationOptions, cell: Any, motion: Any,
                     client: Any, extra: dict[str, Any] | None = None, progress: Progress | None = None,
-                    started: float | None = None) -> dict[str, Any]:
+                    started: float | None = None, picture_tiles: bool = False) -> dict[str, Any]:
     """:func:`plan_grid_wall` for a wall planned by tiles (``record``: its
     :class:`paintcam.plan.TiledRecord`, whose tile files are still in ``record.folder``): the wall's target
     and canvas stay in the tile files. Each station reads its part of them on a worker and writes its own
     job folder there; the wall's quality and seams are the tiles' sums (``plan_tiled``'s ``bands_px`` must
     be this grid's :func:`station_seams`), and its pictures are assembled from the tiles at their reduced
-    size. The client never holds a canvas."""
-    from ..plan import tile_canvas
+    size (``picture_tiles``: also at full size, in pieces, :func:`paintcam.job.folder.picture_tile_files`).
+    The client never holds a canvas."""
+    from ..plan import tile_canvas, tile_region
     from .report import picture_scale
 
     started = time.perf_counter() if started is None else started
@@ -303,8 +304,13 @@ def plan_tiled_wall(out: Path, wall_plan: Plan, record: Any, opts: StationOption
              f"largest stroke's radius) of a station's edge")
     if progress:
         progress("writing the job folder", 0.95)
+    pieces: tuple = ()
+    if picture_tiles:
+        folder, grid = record.folder, record.grid
+        pieces = picture_tile_files((h, w), ppm, lambda *r: tile_region(folder, grid, "target", r),
+                                    lambda *r: np.minimum(tile_region(folder, grid, "canvas", r), 1.0))
     return _wall_folder(out, fig, entries, written, wall_plan.settings, opts, extra or {}, title, True, started,
-                        progress)
+                        progress, pieces)
 
 
 def _station_result(future: Any, k: int, st: Any) -> Any:
@@ -364,12 +370,20 @@ class _WallFigures:
 
 def _wall_folder(out: Path, fig: _WallFigures, entries: list[dict[str, Any]], written: list[dict[str, Any]],
                  settings: PlanSettings, opts: StationOptions, extra: dict[str, Any], title: str, grid: bool,
-                 started: float, progress: Progress | None) -> dict[str, Any]:
-    """The wall's pictures and report.json (last), the stations already in ``out/stations``."""
+                 started: float, progress: Progress | None,
+                 pieces: tuple[list[tuple[str, bytes]], list[dict[str, Any]]] | tuple = ()) -> dict[str, Any]:
+    """The wall's pictures and report.json (last), the stations already in ``out/stations``; ``pieces``: the
+    full-size pictures in pieces and their index (:func:`paintcam.job.folder.picture_tile_files`)."""
     from . import plots
 
     n = len(entries)
     report = _wall_report(fig, settings, opts, entries, written, extra)
+    piece_names = []
+    if pieces:
+        for name, data in pieces[0]:
+            atomic_write_bytes(out / name, data)
+            piece_names.append(name)
+        report["picture_tiles"] = pieces[1]
     if n == 1:
         report["messages"].append(f"the wall ({fig.shape[1] / fig.px_per_mm:g} mm) fits one station of "
                                   f"{opts.width_mm:g} mm: one station, no seam")
@@ -383,7 +397,7 @@ def _wall_folder(out: Path, fig: _WallFigures, entries: list[dict[str, Any]], wr
              write_figure(out / "stations.png", plots.stations_figure(
                  fig.wall_picture, fig.px_per_mm * scale, [(e["x0_mm"], e["x1_mm"]) for e in entries], labels,
                  title + seam_text, [(e["y0_mm"], e["y1_mm"]) for e in entries])).name]
-    report["files"] = sorted(files + ["report.json", "stations/"])
+    report["files"] = sorted(files + piece_names + ["report.json", "stations/"])
     report["compute_s"] = time.perf_counter() - started
     report["plan_compute_s"] = report["compute_s"] - sum(
         (rep.get("execution") or {}).get("compute_s", 0.0) for rep in written)

@@ -24,9 +24,15 @@
   over the tiles' cores) changes by less than ``tol`` of itself.
 
 **Files** (in ``folder``, atomic ``.npy``): ``target_G_I_J`` (the target over tile (I, J) of grid G and its
-halo), ``canvas_0_I_J`` (the canvas over a tile's core at the end of a sweep). The paint held fixed around a
-tile is laid on the worker from the other tiles' points that reach it and their dwells, sent with the tile:
-the client holds the lines and the dwells, never a canvas.
+halo), ``canvas_0_I_J`` (the planned paint over a tile's core, unclamped, written by the last evaluation).
+The paint held fixed around a tile is laid on the worker from the other tiles' points that reach it and
+their dwells, sent with the tile. Given a :class:`PictureTarget`, the workers make the target tiles from
+the picture themselves and return each core's ink mask, from which the client cuts the lines: the client
+then holds the picture, the mask (one byte a pixel), the lines and the dwells, never the target or a
+canvas. The last evaluation sums the whole canvas's quality (:func:`paintcam.plan.canvas.quality`'s
+figures, SSIM from each tile's map over its core and halo) and the squared error in bands given by the
+caller (a grid of stations' seams); :func:`tile_region` and :func:`tile_canvas` read parts of the target and
+the canvas back, and reduced pictures of them.
 
 The work itself runs wherever ``submit`` sends it: :func:`plan_tiled` takes a ``dask.distributed`` client
 (:func:`paintcam.base.cluster.cluster`). The functions it sends, :func:`solve_tile` and
