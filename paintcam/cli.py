@@ -10,6 +10,7 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -469,15 +470,20 @@ def _run(image: Path, out_dir: Path, targets: list[str], post_dir: Path | None, 
          options: dict, accept_findings: bool = False) -> None:
     from .job import plan_job
 
+    import contextlib
+
+    from .base import open_cluster
+
     kwargs = _plan_arguments(**options)
-    with _Bar("plan", quiet) as bar:
-        report = plan_job(image, out_dir, progress=bar, **kwargs)
-    _cell_warning(report)
-    if "stations" in report:
-        tiles = options.get("tile_px") is not None
-        _run_stations(report, out_dir, targets, post_dir, name, quiet, accept_findings,
-                      (options.get("scheduler"), options.get("workers")) if tiles else None)
-        return
+    tiles = kwargs.get("tiles")
+    # with --tile-px, one cluster plans the wall and posts and dry-runs its stations
+    with open_cluster(tiles.scheduler, tiles.workers) if tiles is not None else contextlib.nullcontext() as client:
+        with _Bar("plan", quiet) as bar:
+            report = plan_job(image, out_dir, progress=bar, client=client, **kwargs)
+        _cell_warning(report)
+        if "stations" in report:
+            _run_stations(report, out_dir, targets, post_dir, name, quiet, accept_findings, client)
+            return
     _post_and_verify(report, out_dir, targets, post_dir, name, quiet, accept_findings)
 
 
@@ -502,22 +508,17 @@ def _post_and_verify(report: dict, out_dir: Path, targets: list[str], post_dir: 
 
 
 def _run_stations(report: dict, out_dir: Path, targets: list[str], post_dir: Path | None, name: str | None,
-                  quiet: bool, accept_findings: bool = False, cluster: tuple | None = None) -> None:
+                  quiet: bool, accept_findings: bool = False, client: Any = None) -> None:
     """paintcam run's post and dry run for a wall in stations: every station's programs, then their dry runs;
-    with ``cluster`` (``--tile-px``: the scheduler's address or None, the local workers) on a Dask cluster,
-    the stations in parallel."""
-    import contextlib
-
-    from .base import open_cluster
+    with ``client`` (``--tile-px``: the Dask cluster that planned the wall) the stations in parallel."""
     from .job import post_stations, verify_stations
 
-    with open_cluster(*cluster) if cluster is not None else contextlib.nullcontext() as client:
-        with _Bar("post", quiet) as bar:
-            programs = post_stations(out_dir, targets, post_dir, name, progress=bar, accept_findings=accept_findings,
-                                     client=client)
-        _station_warnings(programs)
-        with _Bar("dry run", quiet) as bar:
-            verified = verify_stations(out_dir, programs, progress=bar, client=client)
+    with _Bar("post", quiet) as bar:
+        programs = post_stations(out_dir, targets, post_dir, name, progress=bar, accept_findings=accept_findings,
+                                 client=client)
+    _station_warnings(programs)
+    with _Bar("dry run", quiet) as bar:
+        verified = verify_stations(out_dir, programs, progress=bar, client=client)
     if not quiet:
         summaries.run_wall_summary(report, programs, verified, out_dir)
     failed = [(st, t) for st, res in verified.items() for t, r in res.items() if not r["passed"]]

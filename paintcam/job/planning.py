@@ -127,7 +127,8 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
              compare_raster: bool = False, progress: Progress | None = None,
              auto: AutoSettings | None = None, cell: str | Path | None = None,
              motion: MotionOptions | None = None, stations: StationOptions | None = None,
-             start: StartCanvas | None = None, tiles: TileOptions | None = None) -> dict[str, Any]:
+             start: StartCanvas | None = None, tiles: TileOptions | None = None, client: Any = None
+             ) -> dict[str, Any]:
     """``paintcam plan``: image -> plan, simulated canvas, pictures and report in ``out_dir``.
 
     ``width_mm``: canvas width (default: one mm per image pixel); ``px_per_mm``: canvas grid density.
@@ -137,7 +138,8 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
     ``stations``: split the wall into overlapping stations, each a job of its own under
     ``out_dir/stations/NN/`` (:func:`paintcam.job.wall.plan_wall`); None: one piece.
     ``start``: plan what a measured canvas still misses (:class:`StartCanvas`, :func:`plan_target_job`).
-    ``tiles``: plan by tiles on a Dask cluster (:class:`TileOptions`).
+    ``tiles``: plan by tiles on a Dask cluster (:class:`TileOptions`); ``client``: on this
+    ``dask.distributed`` client (None: the cluster ``tiles`` names, opened and closed here).
     Returns the report (also written as ``report.json``).
     """
     started = time.perf_counter()
@@ -170,11 +172,9 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
         if not stations.grid:
             stations = dataclasses.replace(stations, overlap_mm=0.0, grid=True)
         h, w = target_shape(gray.shape, width, px_per_mm)
-        from ..base import open_cluster
-
-        with open_cluster(tiles.scheduler, tiles.workers) as client:
+        with _cluster(tiles, client) as c:
             return _tiled_wall(out, PictureTarget(gray, h, w, float(px_per_mm)), profile, settings, stations,
-                               the_cell, motion, source, tiles, client, progress, started)
+                               the_cell, motion, source, tiles, c, progress, started)
     target = make_target(gray, width, px_per_mm)
     if tiles is None:
         if stations is not None and stations.grid:
@@ -184,11 +184,18 @@ def plan_job(image: str | Path, out_dir: str | Path, settings: PlanSettings | No
                              source, progress, started)
         return plan_target_job(target, out, profile, settings, the_cell, motion, cell_notes, source,
                                compare_raster, progress, auto, start, started)
+    with _cluster(tiles, client) as c:
+        return plan_target_job(target, out, profile, settings, the_cell, motion, cell_notes, source,
+                               compare_raster, progress, auto, start, started, tiles=(tiles, c))
+
+
+def _cluster(tiles: TileOptions, client: Any) -> Any:
+    """A context giving ``client``, or the cluster ``tiles`` names (opened, and closed at its end)."""
+    import contextlib
+
     from ..base import open_cluster
 
-    with open_cluster(tiles.scheduler, tiles.workers) as client:
-        return plan_target_job(target, out, profile, settings, the_cell, motion, cell_notes, source,
-                               compare_raster, progress, auto, start, started, tiles=(tiles, client))
+    return contextlib.nullcontext(client) if client is not None else open_cluster(tiles.scheduler, tiles.workers)
 
 
 def _grid_wall(out: Path, target: Target, profile: SprayProfile, settings: PlanSettings, stations: StationOptions,
