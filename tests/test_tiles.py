@@ -383,3 +383,17 @@ def test_run_posts_and_dry_runs_a_grid_of_stations_on_the_cluster(capsys, tmp_pa
     for s in report["stations"]:
         assert (out / s["programs"]["gcode"]).is_file()
         assert s["verify"]["gcode"]["passed"]
+
+
+def _threads_here() -> tuple[int, str]:
+    import cv2 as cv
+
+    return cv.getNumThreads(), os.environ.get("OMP_NUM_THREADS", "")
+
+
+def test_each_local_worker_gets_its_share_of_the_cores(dask_client):
+    # two workers each running OpenCV and BLAS on every core oversubscribe them: on this 2-core machine a
+    # 1600 px picture in 16 tiles took 259 s on 2 workers, 170 s on 1, and 99 s with one thread a worker
+    share = max(1, (os.cpu_count() or 1) // 2)
+    seen = dask_client.run(_threads_here)
+    assert len(seen) == 2 and all(v == (share, str(share)) for v in seen.values()), seen

@@ -8,6 +8,10 @@
   (paintcam's solvers are memory-bound: two plans at once on the 2-core development machine each ran 2.5 x
   slower than alone, so more threads per process buy nothing), each with a memory limit: its share of
   ``memory_fraction`` of the memory available now. Its dashboard is off and its logs are quiet.
+- The local workers' threads (:func:`worker_environ`): each worker's OpenMP, BLAS and OpenCV run on its
+  share of the cores. Left at OpenCV's default (every core in every worker), two workers on this 2-core
+  machine planned a 1600 px picture in 16 tiles in 259 s, one worker in 170 s; with one thread a worker,
+  99 s.
 - The local workers' allocator (:data:`WORKER_ENVIRON`): Dask's nanny sets ``MALLOC_TRIM_THRESHOLD_`` in its
   workers, and glibc then stops raising its mmap threshold, so every temporary array over 128 KiB is mapped
   and unmapped afresh. The solvers make thousands of them: one 458 x 458 px tile of the paper case solved in
@@ -29,11 +33,22 @@ from typing import Any
 from .errors import InputError, ResourceError
 from .images import available_memory_bytes
 
-__all__ = ["WORKER_ENVIRON", "cluster_figures", "open_cluster", "submit"]
+__all__ = ["WORKER_ENVIRON", "cluster_figures", "open_cluster", "submit", "worker_environ"]
 
 # glibc's allocator in a local worker: keep freed memory (trim above 2 GiB) and map only arrays over 32 MiB
 WORKER_ENVIRON = {"MALLOC_TRIM_THRESHOLD_": str(2 ** 31), "MALLOC_MMAP_THRESHOLD_": str(2 ** 25),
                   "MALLOC_TOP_PAD_": str(2 ** 26)}
+
+
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OPENCV_FOR_THREADS_NUM")
+
+
+def worker_environ(workers: int) -> dict[str, str]:
+    """The environment of ``workers`` local workers: :data:`WORKER_ENVIRON`, and each worker's share of this
+    machine's cores for OpenMP, BLAS and OpenCV's own threads (Dask's default environment sets 1 for the
+    first three; it is replaced here, so they are set again, with OpenCV's, which Dask leaves alone)."""
+    share = str(max(1, (os.cpu_count() or 1) // workers))
+    return {**WORKER_ENVIRON, **{k: share for k in THREAD_VARIABLES}}
 
 
 def _local_workers(workers: int | None) -> int:
@@ -73,7 +88,7 @@ def open_cluster(scheduler: str | None = None, workers: int | None = None, memor
         return
     n = _local_workers(workers)
     limit = int(memory_fraction * available_memory_bytes() / n)
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": dict(WORKER_ENVIRON)}):
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ(n)}):
         local = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, memory_limit=limit,
                              dashboard_address=":0", silence_logs=logging.ERROR)
     client = Client(local)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -142,8 +143,18 @@ def _render(job: Path, targets: list[str], post_dir: str | Path | None, name: st
         em = emit(program, target, cell, post_dir, job_name)
         _reads_back(profile, em)
         em.meta["fit"] = fit
-        emitted.append((target, program, em))
+        # the program's figures, not the program: a wall's stations are all rendered before any is written,
+        # and on a cluster every station's result comes back to the client (a million moves a station)
+        emitted.append((target, _Figures(len(program.moves), program.time_s), em))
     return report, emitted, warnings
+
+
+@dataclass(frozen=True)
+class _Figures:
+    """What the job's report takes of a rendered program: its moves and programmed time (s)."""
+
+    moves: int
+    time_s: float
 
 
 def _reads_back(profile, em) -> None:
@@ -179,7 +190,7 @@ def _write_rendered(job: Path, report: dict[str, Any], emitted: list, warnings: 
         files = write_folder(job / "programs" / target, {n: t.encode("ascii") for n, t in em.files.items()})
         out[target] = {"folder": str(Path("programs") / target), "main": em.main, "files": [f.name for f in files],
                        "parts": em.parts,
-                       "moves": len(program.moves),
+                       "moves": program.moves,
                        # the controller model's time (the programmed one: every move at its speed)
                        "time_s": em.meta.get("fit", {}).get("modelled_time_s", program.time_s),
                        "programmed_time_s": program.time_s,
