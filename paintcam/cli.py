@@ -290,10 +290,10 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
 
     tiles = None
     if tile_px is not None:
-        tiles = TileOptions(tile_px, scheduler, workers, sweeps, picture_tiles=picture_tiles)
+        tiles = TileOptions(tile_px, scheduler, workers, sweeps, picture_tiles=bool(picture_tiles))
     else:
         for name, value, default in (("--scheduler", scheduler, None), ("--workers", workers, None),
-                                     ("--sweeps", sweeps, 3), ("--picture-tiles", picture_tiles, False)):
+                                     ("--sweeps", sweeps, 3), ("--picture-tiles", bool(picture_tiles), False)):
             if value != default:
                 raise click.BadParameter("needs --tile-px (plan by tiles)", param_hint=f"'{name}'")
 
