@@ -136,3 +136,11 @@ def test_help_explains_units(capsys):
     assert code == 0
     for words in ("mm/s", "Canvas width in mm", "pixels per mm", "dwell in s"):
         assert words in out
+
+
+def test_the_plan_options_defaults_make_a_plan_of_one_piece():
+    # paintcam demo plans with the declared defaults, as click gives them (a flag's may be None)
+    from paintcam.cli import _defaults, _plan_arguments
+
+    kwargs = _plan_arguments(**{name: p.default for name, p in _defaults().items()})
+    assert kwargs["tiles"] is None and kwargs["stations"] is None and kwargs["auto"] is None
