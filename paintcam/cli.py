@@ -185,7 +185,7 @@ _PLAN_OPTIONS = [
                   help="--solver lsq: L-BFGS iterations per layer for the solve without the speed floor (at "
                        "least three layers' worth; the solve with the floor gets half). More: closer to the "
                        "optimum (less paint time at the same quality), compute about in proportion."),
-    click.option("--compare-raster", is_flag=True,
+    click.option("--compare-raster", is_flag=True, default=False,
                   help="Also plan the raster baseline and report the paint-time ratio (doubles the work)."),
     click.option("--cell", "cell", type=click.Path(path_type=Path, dir_okay=False), default=None,
                   help="Robot cell TOML (docs/cells.md; samples/cells/ur10.toml, gantry.toml): the machine's "
@@ -232,7 +232,7 @@ _PLAN_OPTIONS = [
     click.option("--sweeps", type=int, default=3, show_default=True,
                   help="With --tile-px: the most sweeps over the tiles (each solves every tile once, its "
                        "neighbours' paint held fixed); fewer once the objective changes by less than 0.1 %."),
-    click.option("--picture-tiles", is_flag=True,
+    click.option("--picture-tiles", is_flag=True, default=False,
                   help="With --tile-px: also write the target and the planned canvas at full size, in pieces of at "
                        "most 4000 x 4000 px (JOB/pictures/, rows counted from the top; report.json "
                        "'picture_tiles' gives each piece's place in mm). Pictures of a canvas over 4000 px are "
