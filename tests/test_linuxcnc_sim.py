@@ -111,8 +111,15 @@ def test_queued_output_does_not_switch_during_a_dwell(tmp_path):
 def test_immediate_output_switches_during_a_dwell(tmp_path):
     s = run(tmp_path, HEAD + "G1 X10 F6000\nM64 P0\nG4 P0.5\nM65 P0\nG1 X20\nM2\n")
     on, off = edges(s.dout[:, 0])
-    # On once the first move has ended, off before the second starts: during the dwell, at rest at X10.
-    assert s.xyz_mm[on, 0] == pytest.approx(10.0, abs=1e-9) and s.xyz_mm[off, 0] == pytest.approx(10.0, abs=1e-9)
+    # On once the first move has ended, off before the second starts: during the dwell, at rest at X10. Task
+    # issues M64 when motion reports the queue done, asynchronously to the servo thread: the switch can fall in
+    # the last servo cycle of the deceleration (seen in CI: 0.21 um short of X10; at a/2 the last cycle covers
+    # at most a/2 * T^2 = 2.5 um), so allow 5 um, at a speed that is already nearly zero.
+    v = s.speed_mm_s()
+    for row in (on, off):
+        assert s.xyz_mm[row, 0] == pytest.approx(10.0, abs=5e-3)
+        assert v[row] < 0.05 * V
+    assert s.xyz_mm[off, 0] == pytest.approx(10.0, abs=1e-9)
     assert 0.45 < (off - on) * s.servo_period_s < 0.6  # the dwell (timed by task on the wall clock)
     assert off < first_row_of_line(s, 6)
 
