@@ -311,8 +311,10 @@ def test_linuxcnc_sprays_every_burst_standing_at_its_step(job, tmp_path):
     assert len(starts) == 8
     v = s.speed_mm_s()
     for a, b, step in zip(starts, ends, short):
+        # (M64 runs when task reaches it, asynchronously to motion: the switch may fall in the move's last
+        # servo cycle, as tests/test_linuxcnc.py's spot burst once showed in CI)
         assert np.abs(s.xyz_mm[a:b] - (step.x_mm, step.y_mm, STANDOFF_MM)).max() < 1e-3
-        assert v[a + 1:b].max() < 1e-6
+        assert v[a + 2:b].max() < 1e-6
         assert 0.75 * step.dwell_s <= (b - a) * s.servo_period_s <= step.dwell_s + 0.02
 
 
