@@ -85,6 +85,8 @@ def test_unreachable_quality_keeps_the_closest_and_says_so(tmp_path):
     (AutoSettings(range_mm=(9.0, float("nan"))), "two increasing"),
     (AutoSettings(quality=0.9), "at least 1"),
     (AutoSettings(range_mm=(1.0, 81.0)), "outside spray profile"),
+    (AutoSettings(workers=0), "whole number >= 1"),
+    (AutoSettings(workers=1.5), "whole number >= 1"),
 ])
 def test_bad_auto_settings_are_refused_with_the_reason(auto, words):
     with pytest.raises(InputError, match=words):
@@ -263,3 +265,45 @@ def test_lsq_iterations_set_the_solver_budget_and_leave_the_raster_reference_alo
     assert records[20].objective[-1] < records[2].objective[-1]       # more iterations: closer to the optimum
     ref = reference_raster(PlanSettings(lsq_iterations=200))
     assert ref.lsq_iterations == PlanSettings.lsq_iterations and ref.strategy == "raster"
+
+
+def _opencv_threads() -> int:
+    import cv2
+
+    return cv2.getNumThreads()
+
+
+def test_pool_workers_run_opencv_on_their_share_of_the_cores():
+    # Left alone, each worker runs OpenCV on every core: two of them on 2 cores ran four threads. pool_worker
+    # sets each worker's share (in a spawned worker: in a forked one, after the parent's pool has started, it
+    # would wait for ever).
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from paintcam.base import core_share, pool_worker
+
+    import cv2
+
+    cores = os.cpu_count() or 1
+    assert core_share(1) == cores and core_share(2) == max(1, cores // 2) and core_share(4 * cores) == 1
+    cv2.GaussianBlur(np.random.default_rng(0).random((1000, 1000), np.float32), (0, 0), 5.0)  # the parent's pool
+    with ProcessPoolExecutor(2, mp_context=get_context("spawn"), initializer=pool_worker,
+                             initargs=(os.getpid(), 2)) as pool:
+        assert [f.result() for f in [pool.submit(_opencv_threads) for _ in range(4)]] == [core_share(2)] * 4
+
+
+def test_the_bounded_search_over_schedules_on_two_workers_agrees_with_one():
+    # One schedule's weight search a worker (warm starts stay in it): the same plans, the same choice.
+    target = make_target(blob_picture(), 160.0, 1.0)
+    settings = PlanSettings(vmax_mm_s=500.0, lsq_iterations=40)
+    runs = [choose_schedule(target, PROFILE, settings,
+                            AutoSettings(range_mm=(8.0, 32.0), schedules=((32.0, 8.0), (32.0, 16.0, 8.0)),
+                                         quality=1.25, overpaint=1.5, search=True, max_plans=4, workers=w))
+            for w in (1, 2)]
+    (serial, parallel) = runs
+    assert len(serial.candidates) >= 4
+    assert [(k.strokes_mm, k.time_weight, k.over_weight, k.paint_time_s) for k in parallel.candidates] == \
+        [(k.strokes_mm, k.time_weight, k.over_weight, k.paint_time_s) for k in serial.candidates]
+    assert parallel.chosen == serial.chosen and parallel.met == serial.met
+    assert parallel.plan.paint_time_s == pytest.approx(serial.plan.paint_time_s, rel=1e-12)

@@ -17,7 +17,7 @@
 from __future__ import annotations
 
 from .checks import check_number, check_numbers, check_table, check_text, check_unknown
-from .clusters import WORKER_ENVIRON, cluster_figures, open_cluster, submit
+from .clusters import WORKER_ENVIRON, cluster_figures, core_share, open_cluster, pool_worker, submit
 from .errors import InputError, PaintcamError, ProfileError, ResourceError
 from .files import (
     atomic_write_bytes,
@@ -45,6 +45,6 @@ from .resources import data_dir
 
 __all__ = ["ORIENTATIONS", "WORKER_ENVIRON", "ImageHeader", "InputError", "PaintcamError", "Picture", "ProfileError", "ResourceError",
            "atomic_write_bytes", "available_memory_bytes", "check_image_file", "check_number", "check_numbers",
-           "check_table", "check_text", "check_unknown", "cluster_figures", "data_dir", "decode_image", "die_with_parent",
-           "image_header", "open_cluster", "read_image", "submit", "replace_folder", "sweep_temporaries", "temp_folder_for", "write_figure",
+           "check_table", "check_text", "check_unknown", "cluster_figures", "core_share", "data_dir", "decode_image", "die_with_parent",
+           "image_header", "open_cluster", "pool_worker", "read_image", "submit", "replace_folder", "sweep_temporaries", "temp_folder_for", "write_figure",
            "write_folder", "write_json", "write_npz", "write_png"]

@@ -31,9 +31,10 @@ from collections.abc import Iterator
 from typing import Any
 
 from .errors import InputError, ResourceError
+from .files import die_with_parent
 from .images import available_memory_bytes
 
-__all__ = ["WORKER_ENVIRON", "cluster_figures", "open_cluster", "submit", "worker_environ"]
+__all__ = ["WORKER_ENVIRON", "cluster_figures", "core_share", "open_cluster", "pool_worker", "submit", "worker_environ"]
 
 # glibc's allocator in a local worker: keep freed memory (trim above 2 GiB) and map only arrays over 32 MiB
 WORKER_ENVIRON = {"MALLOC_TRIM_THRESHOLD_": str(2 ** 31), "MALLOC_MMAP_THRESHOLD_": str(2 ** 25),
@@ -43,12 +44,33 @@ WORKER_ENVIRON = {"MALLOC_TRIM_THRESHOLD_": str(2 ** 31), "MALLOC_MMAP_THRESHOLD
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OPENCV_FOR_THREADS_NUM")
 
 
+def core_share(workers: int) -> int:
+    """Each of ``workers`` processes' share of this machine's cores (at least one)."""
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+
 def worker_environ(workers: int) -> dict[str, str]:
     """The environment of ``workers`` local workers: :data:`WORKER_ENVIRON`, and each worker's share of this
     machine's cores for OpenMP, BLAS and OpenCV's own threads (Dask's default environment sets 1 for the
     first three; it is replaced here, so they are set again, with OpenCV's, which Dask leaves alone)."""
-    share = str(max(1, (os.cpu_count() or 1) // workers))
+    share = str(core_share(workers))
     return {**WORKER_ENVIRON, **{k: share for k in THREAD_VARIABLES}}
+
+
+def pool_worker(parent_pid: int, workers: int) -> None:
+    """The initializer of one of ``workers`` pool processes (``ProcessPoolExecutor`` with the ``spawn``
+    context): it dies with ``parent_pid`` (:func:`~paintcam.base.files.die_with_parent`) and runs OpenCV on its
+    share of the cores. Left alone, each worker runs OpenCV on every core: two workers on 2 cores ran four
+    threads, and each plan took 2.5 x its time alone.
+
+    Not for forked workers: a forked child inherits its parent's OpenCV pool without its threads, and
+    ``cv2.setNumThreads`` then waits for them for ever (seen here once the parent had run any parallel OpenCV
+    call). A spawned child starts with no pool.
+    """
+    import cv2
+
+    die_with_parent(parent_pid)
+    cv2.setNumThreads(core_share(workers))
 
 
 def _local_workers(workers: int | None) -> int:

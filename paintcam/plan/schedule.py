@@ -10,10 +10,14 @@ under-paint. The trade-off depends on the picture, so this module plans it rathe
    schedule trades for speed, so the front is over both).
 2. Every candidate is planned in full, on the real grid (no preview grid: at half resolution the paint
    time came out 27 % low and the ranking changed), with the raster at the smallest stroke as the quality
-   reference. One plan at a time by default: planning is memory-bound, and on the 2-core development
-   machine two plans at once each ran 2.5 times slower than alone (chelsea, 800 mm: auto in 77 s serial
-   against 85 s with two workers). ``workers=2`` runs two worker processes, for machines with the memory
-   bandwidth to gain from it.
+   reference. One plan at a time by default, on OpenCV's threads: planning is memory-bound. ``workers=2``
+   runs two spawned worker processes, each with OpenCV on its share of the cores
+   (:func:`~paintcam.base.pool_worker`), for machines with the memory bandwidth to gain from it. On the
+   2-core development machine it does not (``benchmarks/search_workers.py``, 10 plans at 800 mm): cameraman
+   770 s on one worker of 2 threads against 968 s on two of 1 thread, coins 579 s against 756 s, with the
+   same candidates and choice.
+   (Before the workers' threads were set, two forked workers ran four threads on the two cores, and each
+   plan 2.5 times slower than alone.)
 3. The choice is the fastest candidate whose RMSE is at most ``quality`` times the raster's (and, with
    ``overpaint``, whose over-paint fraction is at most that many times the raster's; with ``ssim_drop``,
    whose SSIM is at most that much below the raster's). If none is, the one closest to the bounds (the
@@ -24,7 +28,9 @@ under-paint. The trade-off depends on the picture, so this module plans it rathe
 weight are searched for the fastest plan within the bounds (:func:`search_weights`). One pair of weights
 does not suit every picture: on a smooth one (chelsea) the default price of paint time leaves RMSE on the
 table and its over-paint is speckle that a heavier over-paint weight removes; on a textured one (the
-astronaut) the same weights are about right (docs/benchmarks.md).
+astronaut) the same weights are about right (docs/benchmarks.md). The raster is planned first (it sets
+the bounds); then, with ``workers`` above 1, one schedule's search a worker, so that its warm starts stay in
+that worker: the same plans and choice as one at a time.
 
 The candidates' paint time against RMSE is the front that ``plots.front_figure`` draws.
 """
@@ -40,7 +46,7 @@ from multiprocessing import get_context
 
 import numpy as np
 
-from ..base import InputError, die_with_parent
+from ..base import InputError, pool_worker
 from .canvas import quality as measure
 from .planner import Plan, PlanSettings, Warm, free_dwell, plan, reference_raster, simulate
 from .spray import SprayProfile
@@ -67,7 +73,8 @@ class AutoSettings:
     counts: tuple[int, ...] = (3, 5, 7)           # layer counts tried
     time_weights: tuple[float, ...] = (1.0, 1.25, 1.6)  # lsq: multiples of --time-weight tried per count
     quality: float = 1.10
-    workers: int = 1                              # plans at once (see the module's note on cores)
+    workers: int | None = 1                       # plans (or, with search, schedules) at once; None: one
+                                                  # per core (see the module's note on cores)
     overpaint: float | None = None                # largest over-paint fraction allowed, x the raster's
     search: bool = False                          # search the lsq weights per schedule (search_weights)
     schedules: tuple[tuple[float, ...], ...] | None = None  # None: geometric over range_mm, one per count
@@ -146,6 +153,9 @@ def validate_auto(a: AutoSettings, profile: SprayProfile) -> None:
     if a.ssim_drop is not None and not (math.isfinite(a.ssim_drop) and 0 <= a.ssim_drop < 1):
         raise InputError(f"--max-ssim-drop must be an SSIM difference from 0 to below 1 (such as 0.03), "
                          f"not {a.ssim_drop!r}")
+    if a.workers is not None and not (isinstance(a.workers, int) and a.workers >= 1):
+        raise InputError(f"auto workers must be a whole number >= 1 (plans at once) or None (one per core), "
+                         f"not {a.workers!r}")
     if a.max_plans < 1:
         raise InputError(f"the weight search needs at least 1 plan per schedule, not {a.max_plans}")
     if not a.time_weights or not all(math.isfinite(m) and m >= 0 for m in a.time_weights):
@@ -336,10 +346,7 @@ def choose_schedule(target: Target, profile: SprayProfile, settings: PlanSetting
     weights = [settings.time_weight * m for m in auto.time_weights] if settings.solver == "lsq" else [settings.time_weight]
     jobs += [replace(settings, strategy="layered", strokes_mm=s, time_weight=w) for s in schedules for w in weights]
     results: dict[int, tuple[Plan, Candidate]] = {}
-    workers = max(1, min(auto.workers, os.cpu_count() or 1, len(jobs)))
-    per_plan = estimate_memory_bytes(*target.intensity.shape)
-    while workers > 1 and (workers + 1) * per_plan > 0.9 * _available_bytes():
-        workers -= 1  # every worker holds a whole plan, and the parent keeps the results
+    workers = _pool_size(auto.workers, len(jobs), target)
     if progress:
         progress(f"planning {len(jobs) - 1} schedules and the raster", 0.0)
     if workers == 1:
@@ -348,8 +355,8 @@ def choose_schedule(target: Target, profile: SprayProfile, settings: PlanSetting
             if progress:
                 progress(f"{len(results)}/{len(jobs)} planned", len(results) / len(jobs))
     else:
-        with ProcessPoolExecutor(workers, mp_context=get_context("fork"), initializer=die_with_parent,
-                                 initargs=(os.getpid(),)) as pool:
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=pool_worker,
+                                 initargs=(os.getpid(), workers)) as pool:
             futures = {pool.submit(_plan_one, target, profile, job): i for i, job in enumerate(jobs)}
             for future in as_completed(futures):
                 results[futures[future]] = future.result()
@@ -362,6 +369,40 @@ def choose_schedule(target: Target, profile: SprayProfile, settings: PlanSetting
     return Choice(best[0], best[1], tuple(c for _, c in candidates), raster, raster_plan, auto.quality, met)
 
 
+def _pool_size(asked: int | None, jobs: int, target: Target) -> int:
+    """Plans at once: ``asked`` (None: one per core), at most the jobs and the cores, and as many whole plans as
+    the memory available holds (each worker holds one, and the parent keeps the results)."""
+    cores = os.cpu_count() or 1
+    workers = max(1, min(cores if asked is None else asked, cores, jobs))
+    per_plan = estimate_memory_bytes(*target.intensity.shape)
+    while workers > 1 and (workers + 1) * per_plan > 0.9 * _available_bytes():
+        workers -= 1
+    return workers
+
+
+def _search_schedule(target: Target, profile: SprayProfile, settings: PlanSettings, auto: AutoSettings,
+                     strokes: tuple[float, ...], bounds: tuple[float, float | None, float | None],
+                     note: Callable[[PlanSettings], None] | None = None
+                     ) -> tuple[tuple[Plan, Candidate] | None, list[Candidate]]:
+    """:func:`search_weights` on one schedule within ``bounds`` (RMSE bound, over-paint bound, SSIM floor);
+    each plan after the first starts from the last one's free solve. ``note`` hears of each plan first."""
+    last: list[np.ndarray] = []
+
+    def run(job: PlanSettings) -> tuple[Plan, Candidate]:
+        if note is not None:
+            note(job)
+        warm = Warm(last[-1], auto.warm_fraction) if last and auto.warm_fraction < 1.0 else None
+        out = _plan_one(target, profile, job, warm)
+        dwell = free_dwell(out[0])
+        if dwell is not None:
+            last[:] = [dwell]
+        return out
+
+    rmse_bound, over_bound, ssim_floor = bounds
+    return search_weights(run, replace(settings, strokes_mm=tuple(strokes)), rmse_bound, over_bound,
+                          auto.max_plans, ssim_floor)
+
+
 def _search_schedules(target: Target, profile: SprayProfile, settings: PlanSettings, auto: AutoSettings,
                       schedules: list[tuple[float, ...]], progress: Progress | None) -> Choice:
     """The weight search (:func:`search_weights`) on every schedule; the fastest feasible plan of all."""
@@ -370,33 +411,36 @@ def _search_schedules(target: Target, profile: SprayProfile, settings: PlanSetti
                          "use --solver lsq --strategy layered")
     total = 1 + len(schedules) * auto.max_plans
     done = [0]
-    last: dict[tuple[float, ...], np.ndarray] = {}   # per schedule, the last plan's free solve
 
-    def run(job: PlanSettings) -> tuple[Plan, Candidate]:
+    def note(job: PlanSettings) -> None:
         if progress:
             progress(f"plan {done[0] + 1} ({'/'.join(f'{d:g}' for d in job.strokes_mm)} mm, time weight "
                      f"{job.time_weight:.3g}, over-paint weight {job.over_weight:g})", done[0] / total)
-        key = tuple(job.strokes_mm) if job.strategy == "layered" else ()
-        warm = Warm(last[key], auto.warm_fraction) if key in last and auto.warm_fraction < 1.0 else None
-        out = _plan_one(target, profile, job, warm)
-        dwell = free_dwell(out[0])
-        if key and dwell is not None:
-            last[key] = dwell
         done[0] += 1
-        return out
 
-    raster_plan, raster = run(reference_raster(settings, min(min(s) for s in schedules)))
-    rmse_bound = auto.quality * raster.rmse
-    over_bound = None if auto.overpaint is None else auto.overpaint * raster.overpaint_fraction
-    ssim_floor = None if auto.ssim_drop is None else raster.ssim - auto.ssim_drop
-    found: list[tuple[Plan, Candidate]] = []
-    candidates: list[Candidate] = []
-    for strokes in schedules:
-        best, tried = search_weights(run, replace(settings, strokes_mm=tuple(strokes)), rmse_bound, over_bound,
-                                     auto.max_plans, ssim_floor)
-        candidates += tried
-        if best is not None:
-            found.append(best)
+    note(reference := reference_raster(settings, min(min(s) for s in schedules)))
+    raster_plan, raster = _plan_one(target, profile, reference)
+    bounds = (auto.quality * raster.rmse,
+              None if auto.overpaint is None else auto.overpaint * raster.overpaint_fraction,
+              None if auto.ssim_drop is None else raster.ssim - auto.ssim_drop)
+    rmse_bound, over_bound, ssim_floor = bounds
+    workers = _pool_size(auto.workers, len(schedules), target)
+    searches: list[tuple[tuple[Plan, Candidate] | None, list[Candidate]]] = []
+    if workers == 1:
+        for strokes in schedules:
+            searches.append(_search_schedule(target, profile, settings, auto, strokes, bounds, note))
+    else:  # one schedule's search a worker (its warm starts stay in that worker), in the schedules' order
+        if progress:
+            progress(f"searching {len(schedules)} schedules, {workers} at once", done[0] / total)
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=pool_worker,
+                                 initargs=(os.getpid(), workers)) as pool:
+            futures = [pool.submit(_search_schedule, target, profile, settings, auto, s, bounds) for s in schedules]
+            for k, future in enumerate(futures):
+                searches.append(future.result())
+                if progress:
+                    progress(f"{k + 1}/{len(schedules)} schedules searched", (k + 1) / len(schedules))
+    found = [best for best, _ in searches if best is not None]
+    candidates = [c for _, tried in searches for c in tried]
     if found:
         best, met = min(found, key=lambda pc: pc[1].paint_time_s), True
     else:  # none within the bounds: re-plan the closest candidate (its plan was not kept)
