@@ -7,6 +7,7 @@ Every user mistake ends in one line, ``paintcam: error: ...``, and a non-zero ex
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -18,7 +19,7 @@ from . import __version__, summaries
 from .base import InputError, PaintcamError
 from .job import DEFAULT_OVERLAP_MM
 from .motion import MotionSettings
-from .plan import MODULATIONS, SOLVERS, STRATEGIES, PlanSettings
+from .plan import MODULATIONS, SOLVERS, SPEED_TIMINGS, STRATEGIES, PlanSettings
 
 __all__ = ["cli", "main"]
 
@@ -171,6 +172,17 @@ _PLAN_OPTIONS = [
                        "point (mm/s). flow: the path runs at a few constant speeds and an analog flow command "
                        "(0-1 of the regulator's range) varies the paint; needs the spray profile's [flow] "
                        "law and a target profile with a [flow] output (--solver lsq)."),
+    click.option("--speed-timing", type=click.Choice(SPEED_TIMINGS), default=PlanSettings.speed_timing,
+                  show_default=True,
+                  help="--modulate speed, --solver lsq: what the solver times. segments: one time per segment "
+                       "between path points, each run at its own speed (mm/s), so the plan's time is what the "
+                       "machine runs before its accelerations. points: one dwell per point (s); the machine "
+                       "runs each segment at the slower of its two ends' speeds, longer than planned."),
+    click.option("--ramp-accel-mm-s2", type=click.FloatRange(min=0.0), default=None,
+                  help="--modulate speed, --solver lsq: the acceleration (mm/s^2) within which the planned "
+                       "speed may change along a line, so that the machine can run the plan as planned. 0: "
+                       "unlimited (a plan the machine runs slower than planned). [default: the cell's x/y "
+                       "acceleration]"),
     click.option("--max-passes", type=click.IntRange(1, 10), default=None,
                   help="--solver paper: sub-iterations per layer, while regions at that stroke size remain "
                        "[default: 2]."),
@@ -259,7 +271,9 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
                     no_motion: bool = False, loop_time_weight: float = MotionSettings.loop_time_weight,
                     start_canvas: Path | None = None, from_layer: int | None = None, tile_px: int | None = None,
                     scheduler: str | None = None, workers: int | None = None, sweeps: int = 3,
-                    station_height_mm: float | None = None, picture_tiles: bool = False, **rest) -> dict:
+                    station_height_mm: float | None = None, picture_tiles: bool = False,
+                    speed_timing: str = PlanSettings.speed_timing, ramp_accel_mm_s2: float | None = None,
+                    **rest) -> dict:
     """The keyword arguments of :func:`paintcam.job.plan_job` from the plan options."""
     from .job import MotionOptions, StartCanvas, StationOptions, TileOptions
     from .measure import measured_figures, read_measured
@@ -325,7 +339,9 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
                                 schedules=(strokes,))
     settings = PlanSettings(strokes_mm=strokes, vmax_mm_s=vmax_mm_s, strategy=strategy,
                             solver=solver, max_passes=max_passes, time_weight=time_weight, over_weight=over_weight,
-                            lsq_iterations=lsq_iterations, modulate=modulate)
+                            lsq_iterations=lsq_iterations, modulate=modulate, speed_timing=speed_timing,
+                            speed_accel_mm_s2=None if ramp_accel_mm_s2 is None else
+                            math.inf if ramp_accel_mm_s2 == 0 else ramp_accel_mm_s2)
     return dict(settings=settings, auto=auto, motion=MotionOptions(not no_motion, valve_delay_s, loop_iterations,
                                                                 loop_time_weight),
                 stations=stations, start=start, tiles=tiles, **rest)

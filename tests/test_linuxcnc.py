@@ -163,7 +163,10 @@ def test_a_program_of_todays_kind_fails_on_linuxcnc(job, tmp_path, monkeypatch, 
     assert len(switches) >= 4 and all(v[k - 2:k + 3].min() < 1.0 for k in switches[1:-1])
     print(f"\ntoday's kind on LinuxCNC: {real.time_s:.3f} s against the motion's {executed_s:.3f} s; RMSE vs motion "
           f"{_rmse(real.canvas, executed):.5f}; {len(switches)} switches, each a stop")
-    assert _rmse(real.canvas, executed) > 0.005
+    # it fails the dry run's bounds (0.005 of the motion's canvas, 2 % of its time): with plans timed by
+    # segments within the gantry's acceleration its canvas comes close (measured 0.0057 alone on the machine,
+    # 0.0038 with the host loaded), but the stops at every switch cost 6.8 % of the time (32.5 s against 30.4 s)
+    assert real.time_s > 1.02 * executed_s
 
 
 @pytest.fixture(scope="module")

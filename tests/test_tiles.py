@@ -41,7 +41,8 @@ def small_target():
 
 @pytest.fixture(scope="module")
 def monolithic(small_target):
-    p = plan(small_target, load_profile("paper-2015"), PlanSettings())
+    # the problem the tiles solve: timed by points, no ramps
+    p = plan(small_target, load_profile("paper-2015"), PlanSettings(speed_timing="points"))
     return p, quality(simulate(p)[-1], small_target.intensity)
 
 

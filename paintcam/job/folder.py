@@ -23,7 +23,7 @@ import numpy as np
 
 from ..base import InputError, atomic_write_bytes, write_figure, write_json, write_png
 from ..motion import MotionSettings
-from ..plan import Plan, PlanSettings, Target, simulate
+from ..plan import Plan, PlanSettings, Target, quality, simulate
 from .planfile import write_plan
 from .report import picture_scale, plan_report
 
@@ -79,6 +79,9 @@ def finish_job(result: Plan, target: Target, cell: Any, motion: MotionOptions,
     executed = None
     if motion.enabled and cell is not None:
         executed = _execute(result, cell, motion, progress)
+        # what the machine paints (modelled: the motion's canvas) against the picture
+        executed.figures["quality_vs_target"] = quality(np.minimum(executed.execution.canvas, 1.0),
+                                                        target.intensity).as_dict()
         report["execution"], report["cell"] = executed.figures, executed.cell_report
         if executed.cell_report.get("warning"):
             report["messages"].append(executed.cell_report["warning"])
@@ -177,6 +180,14 @@ def _cell_painting(cell, settings: PlanSettings, motion: MotionOptions) -> tuple
         if v < settings.vmax_mm_s:   # the gaps inside a line go at the machine's speed, at most
             settings = replace(settings, vmax_mm_s=v)
         speed = None
+    elif settings.speed_accel_mm_s2 is None:
+        # speed mode: the plan's speed changes along a line within the cell's acceleration (no cell, --no-motion:
+        # the default gantry's)
+        from ..motion import default_gantry
+
+        lim = (cell if cell is not None else default_gantry()).limits
+        a = lim.accel_mm_s2[0] if lim.isotropic else min(lim.accel_mm_s2[:2])
+        settings = replace(settings, speed_accel_mm_s2=float(a))
     if speed is not None and speed < settings.vmax_mm_s:
         notes.append(f"planned at most {speed:g} mm/s, cell '{cell.name}''s painting speed (painting.speed_mm_s), "
                      f"not {settings.vmax_mm_s:g} mm/s: its dynamics cannot follow faster speed changes")

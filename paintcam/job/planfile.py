@@ -57,6 +57,8 @@ def write_plan(path: str | Path, plan: Plan) -> Path:
             arrays[f"layer{k}_flow"] = np.asarray(layer.flow, dtype=np.float64)
         if layer.speed is not None:
             arrays[f"layer{k}_speed_mm_s"] = np.asarray(layer.speed, dtype=np.float64)
+        if layer.segment_s is not None:
+            arrays[f"layer{k}_segment_s"] = np.asarray(layer.segment_s, dtype=np.float64)
     return write_npz(path, arrays)
 
 
@@ -73,8 +75,9 @@ def read_plan(path: str | Path) -> Plan:
                 paths = Toolpath(z[f"layer{k}_xy_mm"], z[f"layer{k}_offsets"], z[f"layer{k}_closed"])
                 flow = z[f"layer{k}_flow"] if f"layer{k}_flow" in z else None
                 speed = z[f"layer{k}_speed_mm_s"] if f"layer{k}_speed_mm_s" in z else None
+                seg = z[f"layer{k}_segment_s"] if f"layer{k}_segment_s" in z else None
                 layers.append(Layer(stroke, paths, z[f"layer{k}_dwell_s"], lm["passes"], lm["spacing_mm"],
-                                    lm["threshold"], flow=flow, speed=speed))
+                                    lm["threshold"], flow=flow, speed=speed, segment_s=seg))
         settings = dict(meta["settings"])
         settings["strokes_mm"] = tuple(settings["strokes_mm"])
         plan_settings = PlanSettings(**settings)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, replace
 from typing import Any
 
@@ -61,6 +62,17 @@ def picture_scale(shape: tuple[int, int]) -> float:
     return min(1.0, MAX_PICTURE_PX / max(max(shape), 1))
 
 
+def _speed_timing(plan: Plan) -> dict[str, Any]:
+    """Speed mode: how the plan was timed (by segments or by points) and the acceleration its speed changes
+    keep within (None: unlimited), from what its layers carry."""
+    if plan.settings.modulate != "speed" or plan.settings.solver != "lsq":
+        return {}
+    segments = any(layer.segment_s is not None for layer in plan.layers)
+    accel = plan.settings.speed_accel_mm_s2
+    return {"speed_timing": "segments" if segments else "points",
+            "ramp_accel_mm_s2": accel if accel is not None and math.isfinite(accel) else None}
+
+
 def plan_report(plan: Plan, target: np.ndarray, final_canvas: np.ndarray, compute_s: float,
                 **extra: Any) -> dict[str, Any]:
     travel_mm = sum(layer.paths.travel_length() for layer in plan.layers)
@@ -72,6 +84,7 @@ def plan_report(plan: Plan, target: np.ndarray, final_canvas: np.ndarray, comput
         "solver": plan.settings.solver,
         "spray": plan.spray_name,
         "vmax_mm_s": plan.settings.vmax_mm_s,
+        **_speed_timing(plan),
         "layers": [_layer_entry(plan, k) for k in range(len(plan.layers))],
         "paint_time_s": plan.paint_time_s,
         "travel_length_mm": travel_mm,

@@ -6,7 +6,8 @@ Method (docs/motion.md has it in full):
   layer, an approach down to the standoff, every path in painting order joined by straight spray-off links,
   a retract. Points of one path are joined by spray-on segments (a ring's closing segment included); a
   one-point path is a stop with a stationary burst of its dwell.
-- **Speed limit per segment.** A painting segment between points i and i+1 may go at most
+- **Speed limit per segment.** A painting segment between points i and i+1 of a plan timed by segments
+  (``Layer.segment_s``) goes at most its length over its planned time. Otherwise it may go at most
   ``min(ds_i / dwell_i, ds_{i+1} / dwell_{i+1})``: never faster than the plan asks at either end (over-speed
   under-paints). Spray-off segments may go at the machine's speed. Every limit is direction-aware (a gantry's
   per-axis limits, a robot's isotropic TCP limits). A corner of turning angle theta between segments of
@@ -555,10 +556,16 @@ def time_route(route: Route, dwell_s: np.ndarray | None = None, window_speed: np
         speed = np.divide(ds, dwell, out=np.full_like(ds, np.inf), where=dwell > 0)
         if layer.speed is not None and dwell_s is None:
             speed = layer.speed_mm_s()   # flow mode: the points' own speeds (a segment at its slower end's)
-        sp = np.where(r.seg_points >= 0, speed[np.maximum(r.seg_points, 0)], np.inf)
+        sp = np.where(r.seg_points >= 0, speed[np.maximum(r.seg_points, 0)], np.inf).min(axis=1)
+        if layer.segment_s is not None and dwell_s is None:
+            # speed mode timed by segments: a segment between consecutive points runs at its own pace
+            a, b = r.seg_points[:, 0], r.seg_points[:, 1]
+            t_seg = np.asarray(layer.segment_s, np.float64)[np.maximum(a, 0)]
+            own = paint & (a >= 0) & (b == a + 1) & (t_seg > 0)
+            sp = np.where(own, r.seg_len / np.where(own, t_seg, 1.0), sp)
         # flow mode: a run-in or run-out (a link that touches a path's end) goes at the path's speed
         capped = paint | ((layer.flow is not None) & (r.seg_points >= 0).any(axis=1))
-        seg_limit = np.where(capped, np.minimum(sp.min(axis=1), r.v_dir), r.v_dir)
+        seg_limit = np.where(capped, np.minimum(sp, r.v_dir), r.v_dir)
         burst = np.where(r.burst_point >= 0, dwell[np.maximum(r.burst_point, 0)], 0.0)
     else:
         seg_limit = np.where(paint, np.minimum(window_speed[r.window], r.v_dir), r.v_dir)

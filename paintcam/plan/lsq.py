@@ -45,7 +45,7 @@ from scipy.sparse import csr_matrix
 from .spray import Stroke, stroke_kernel
 from .timing import DepositOperator
 
-__all__ = ["LayerOperator", "LsqRecord", "LsqSettings", "adjust_levels", "gap_speeds", "inner_gaps", "solve_flow", "solve_lsq", "speed_levels", "valve_floor",
+__all__ = ["LayerOperator", "LsqRecord", "LsqSettings", "Segments", "adjust_levels", "gap_speeds", "inner_gaps", "solve_flow", "solve_lsq", "segment_variables", "speed_levels", "valve_floor",
            "valve_rule"]
 
 
@@ -61,6 +61,8 @@ class LsqSettings:
     coarse_sigma_px: float = 3.0     # strokes wider than 2x this (in px per sigma) use a coarser grid
     warm_fraction: float = 1.0       # free solve from a warm start (a neighbouring plan's): this fraction of
                                      # its iterations
+    ramp_rounds: int = 2             # with an acceleration: floored re-solves at the speeds it lets the
+                                     # machine reach (solve_lsq)
 
 
 @dataclass
@@ -74,6 +76,7 @@ class LsqRecord:
     valve_bridged: int = 0     # gaps the valve could not close in time, sprayed through (points)
     valve_removed: int = 0     # spray-on pieces shorter than the valve opens for, switched off (points)
     speed_levels: tuple[tuple[float, ...], ...] = ()   # flow mode: each layer's path speeds (px/s)
+    ramp_rounds: int = 0       # floored re-solves at the speeds the acceleration lets the machine reach
     free_dwell: np.ndarray | None = None   # the free solve's dwell at every point of every layer (s, float32):
                                            # the warm start of a plan on the same paths (solve_lsq's ``warm``)
 
@@ -97,14 +100,17 @@ class LayerOperator:
     deposit is interpolated bilinearly onto the canvas.
     """
 
-    def __init__(self, uv: np.ndarray, stroke: Stroke, px_per_mm: float, shape: tuple[int, int], coarse: int = 1):
-        self.shape, self.coarse, self.n_points = shape, coarse, len(uv)
+    def __init__(self, uv: np.ndarray, stroke: Stroke, px_per_mm: float, shape: tuple[int, int], coarse: int = 1,
+                 columns: csr_matrix | None = None):
+        self.shape, self.coarse = shape, coarse
+        self.n_points = len(uv) if columns is None else columns.shape[1]   # the variables
         h, w = shape
         if coarse == 1:
-            self._op = DepositOperator(uv, stroke_kernel(stroke, px_per_mm), shape)
+            self._op = DepositOperator(uv, stroke_kernel(stroke, px_per_mm), shape, columns)
             return
         small = (math.ceil(h / coarse), math.ceil(w / coarse))
-        self._op = DepositOperator((uv + 0.5) / coarse - 0.5, stroke_kernel(stroke, px_per_mm / coarse), small)
+        self._op = DepositOperator((uv + 0.5) / coarse - 0.5, stroke_kernel(stroke, px_per_mm / coarse), small,
+                                   columns)
         self._uy = _interpolation(h, small[0], coarse)
         self._uy_t = self._uy.T.tocsr()
         self._ux = _interpolation(w, small[1], coarse)
@@ -276,9 +282,10 @@ def _minimise(problem: _Joint, x: np.ndarray, lower: np.ndarray, upper: np.ndarr
 
 
 def valve_rule(on: np.ndarray, t: np.ndarray, floor: np.ndarray, ds: np.ndarray, offsets: np.ndarray,
-               min_on_s: float, min_off_s: float, gap_speed_px_s: float) -> tuple[np.ndarray, int, int]:
+               min_on_s: float, min_off_s: float, gap_speed_px_s: float | np.ndarray) -> tuple[np.ndarray, int, int]:
     """The on/off mask of one layer made something the valve can do: along every path, a gap whose
-    crossing at ``gap_speed_px_s`` takes less than ``min_off_s`` is sprayed through, then a spray-on piece
+    crossing at ``gap_speed_px_s`` (one speed, or each point's) takes less than ``min_off_s`` is sprayed
+    through, then a spray-on piece
     whose dwell (at least its floor) adds up to less than ``min_on_s`` is switched off. ``offsets``: where
     each path starts (and the end). Returns the new mask and the points bridged and removed."""
     on = on.copy()
@@ -297,7 +304,7 @@ def valve_rule(on: np.ndarray, t: np.ndarray, floor: np.ndarray, ds: np.ndarray,
         starts, ends = edges[::2] + a, edges[1::2] + a     # on runs [start, end)
         if min_off_s > 0:
             for e, s0 in zip(ends[:-1], starts[1:]):        # the gap [e, s0) between two runs
-                if ds[e:s0].sum() / gap_speed_px_s < min_off_s:
+                if (ds[e:s0] / (gap_speed_px_s if np.ndim(gap_speed_px_s) == 0 else gap_speed_px_s[e:s0])).sum() < min_off_s:
                     on[e:s0] = True
                     bridged += int(s0 - e)
         if min_on_s > 0:
@@ -326,12 +333,54 @@ def valve_floor(on: np.ndarray, floor: np.ndarray, ds: np.ndarray, offsets: np.n
     return low
 
 
+@dataclass(frozen=True)
+class Segments:
+    """Speed mode's variables over open lines (:func:`segment_variables`): one per segment between
+    consecutive points of a line, one per line of a single point (a stationary burst).
+
+    ``columns`` (n points x m variables) lays half of a segment's time at each of its ends (a burst's all at
+    its point); ``length`` (m,) is each variable's length (px; 0 for a burst); ``start`` (m,) the point a
+    variable starts at; ``burst`` (m,) marks bursts; ``offsets`` where each line's variables start (and the
+    end), as ``path_offsets`` of :func:`solve_lsq`."""
+
+    columns: csr_matrix
+    length: np.ndarray
+    start: np.ndarray
+    burst: np.ndarray
+    offsets: np.ndarray
+
+
+def segment_variables(xy: np.ndarray, offsets: np.ndarray) -> Segments:
+    """The segment variables of open lines ``xy`` (n, 2; px) split at ``offsets``."""
+    n = len(xy)
+    counts = np.diff(offsets)
+    per = np.maximum(counts - 1, np.minimum(counts, 1))        # segments, or 1 for a one-point line
+    voff = np.concatenate([[0], np.cumsum(per)]).astype(np.int64)
+    m = int(voff[-1])
+    line = np.repeat(np.arange(len(counts)), per)
+    start = (offsets[:-1][line] + np.arange(m) - voff[:-1][line]).astype(np.int64)
+    burst = counts[line] == 1
+    end = np.where(burst, start, start + 1)
+    length = np.where(burst, 0.0, np.hypot(*(xy[np.minimum(end, n - 1)] - xy[start]).T)) if m else np.zeros(0)
+    w = np.where(burst, 1.0, 0.5)
+    rows = np.concatenate([start, end[~burst]])
+    cols = np.concatenate([np.arange(m), np.flatnonzero(~burst)])
+    vals = np.concatenate([w, w[~burst]])
+    columns = csr_matrix((vals, (rows, cols)), shape=(n, m))
+    return Segments(columns, length, start, burst, voff)
+
+
 def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.ndarray], strokes: Sequence[Stroke],
               px_per_mm: float, vmax_px_s: float, settings: LsqSettings = LsqSettings(),
               progress: Callable[[float], None] | None = None,
               path_offsets: Sequence[np.ndarray] | None = None, valve_s: tuple[float, float] = (0.0, 0.0),
-              warm: np.ndarray | None = None) -> tuple[list[np.ndarray], list[np.ndarray], LsqRecord]:
+              warm: np.ndarray | None = None, columns: Sequence[csr_matrix] | None = None,
+              ramp_accel_px_s2: float = math.inf) -> tuple[list[np.ndarray], list[np.ndarray], LsqRecord]:
     """Dwell (s) per point of every layer (0 where switched off), the on/off masks, and the record.
+
+    With ``columns`` (per layer, :func:`segment_variables`) the variables are not the points' dwells but
+    the times of the lines' segments (each lays half its paint at each end), and ``ds``, the floors, the
+    masks, ``path_offsets`` and the result are the segments'.
 
     ``target``: (h, w) intensity still to lay, canvas frame; per layer ``uvs[k]``: (n, 2) points in pixels,
     ``ds[k]``: arc length (px) per point, ``strokes[k]``: its stroke; ``vmax_px_s``: speed limit in px/s.
@@ -341,6 +390,16 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     piece lasts ``min_on_s``. ``warm``: the free solve's dwells of a plan on the same points with other
     weights (its record's ``free_dwell``), where this free solve starts, for ``settings.warm_fraction`` of
     its iterations; ignored if its length differs.
+
+    ``ramp_accel_px_s2`` (finite, with ``path_offsets``): the solved speeds must change along every path
+    within that acceleration (:func:`ramped`), which the floor alone does not make them do (on the paper
+    case, 57 % of the finest layer's segments at the speed limit between segments at 5-50 mm/s). It is not
+    convex in the dwells, so it is met by ``settings.ramp_rounds`` rounds: each floors every sprayed point
+    at the speed its path's slower points let the machine reach (``ds / ramped(ds / t)``), switches off
+    those whose free solve wanted less than ``switch_off`` of that floor (the machine passes them with the
+    valve closed, at the same speed), applies the valve rule again (a gap crossed at those speeds) and
+    re-solves, warm-started. (Switching off at 0.9 of the floor, where off beats the over-paint on its own,
+    took the UR10's plan of the sample from RMSE 0.064 to 0.187: neighbours go off together.)
     """
     s = settings
     record = LsqRecord()
@@ -355,7 +414,8 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     if warm is not None and len(warm) == len(floor):
         start = np.maximum(np.asarray(warm, dtype=np.float64), 0.0)
         free_iterations = max(1, round(free_iterations * s.warm_fraction))
-    total = free_iterations + floored_iterations
+    rounds = s.ramp_rounds if math.isfinite(ramp_accel_px_s2) and path_offsets is not None else 0
+    total = free_iterations + floored_iterations * (1 + rounds)
     done = [0]
 
     def tick() -> None:
@@ -364,35 +424,62 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
             progress(min(done[0] / total, 1.0))
 
     # free solve, wide strokes on their coarse grids
-    problem = _Joint(target, [LayerOperator(uv, st, px_per_mm, target.shape, m)
-                              for uv, st, m in zip(uvs, strokes, factors)], px_per_mm, s)
+    cols = list(columns) if columns is not None else [None] * len(uvs)
+    problem = _Joint(target, [LayerOperator(uv, st, px_per_mm, target.shape, m, c)
+                              for uv, st, m, c in zip(uvs, strokes, factors, cols)], px_per_mm, s)
     x = _minimise(problem, start / problem.scale, np.zeros_like(floor), np.full_like(floor, np.inf),
                   free_iterations, s, record, tick)
     t = x * problem.scale
     record.free_dwell = t.astype(np.float32)
     on = (t >= s.switch_off * floor) & (t > 0.0)  # a point with no length and no dwell is off too
-    if path_offsets is not None and (valve_s[0] > 0 or valve_s[1] > 0):
-        sizes = [len(uv) for uv in uvs]
-        cuts = np.concatenate([[0], np.cumsum(sizes)])
-        ds_all = np.concatenate([np.asarray(d, dtype=np.float64) for d in ds])
+    ds_all = np.concatenate([np.asarray(d, dtype=np.float64) for d in ds])
+    cuts = np.concatenate([[0], np.cumsum([len(d) for d in ds])])
+    valved = path_offsets is not None and (valve_s[0] > 0 or valve_s[1] > 0)
+
+    def valve(on: np.ndarray, floor: np.ndarray, speed: float | np.ndarray = vmax_px_s
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """The mask made something the valve can do (gaps crossed at ``speed``), and the floor raised so
+        every piece lasts."""
+        if not valved:
+            return on, floor
+        on, floor = on.copy(), floor.copy()
+        record.valve_bridged = record.valve_removed = 0   # the last mask's
         for k, offsets in enumerate(path_offsets):
             a, b = cuts[k], cuts[k + 1]
             on[a:b], nb, nr = valve_rule(on[a:b], t[a:b], floor[a:b], ds_all[a:b], np.asarray(offsets),
-                                         valve_s[0], valve_s[1], vmax_px_s)
+                                         valve_s[0], valve_s[1], speed if np.ndim(speed) == 0 else speed[a:b])
             record.valve_bridged += nb
             record.valve_removed += nr
             floor[a:b] = valve_floor(on[a:b], floor[a:b], ds_all[a:b], np.asarray(offsets), valve_s[0])
+        return on, floor
+
+    speed_floor = floor
+    on, floor = valve(on, speed_floor)
     # floored solve on the canvas grid itself: over-paint is decided within a gray level, closer than the
     # coarse grids' interpolation (about 0.5 % of the deposit) can tell
     if any(m > 1 for m in factors):
-        problem = _Joint(target, [LayerOperator(uv, st, px_per_mm, target.shape) for uv, st in zip(uvs, strokes)],
-                         px_per_mm, s)
+        problem = _Joint(target, [LayerOperator(uv, st, px_per_mm, target.shape, 1, c)
+                                  for uv, st, c in zip(uvs, strokes, cols)], px_per_mm, s)
     scale = problem.scale
-    lower = np.where(on, floor / scale, 0.0)
-    upper = np.where(on, np.inf, 0.0)
     done[0] = free_iterations
-    x = _minimise(problem, np.maximum(t / scale, lower), lower, upper, floored_iterations, s, record, tick)
-    dwell = np.where(on, np.maximum(x * scale, floor), 0.0)  # exact floor despite rounding
+
+    def floored(on: np.ndarray, floor: np.ndarray, start: np.ndarray) -> np.ndarray:
+        lower = np.where(on, floor / scale, 0.0)
+        upper = np.where(on, np.inf, 0.0)
+        x = _minimise(problem, np.maximum(start / scale, lower), lower, upper, floored_iterations, s, record, tick)
+        return np.where(on, np.maximum(x * scale, floor), 0.0)  # exact floor despite rounding
+
+    dwell = floored(on, floor, t)
+    if math.isfinite(ramp_accel_px_s2) and path_offsets is not None:
+        offs = np.concatenate([np.asarray(o)[:-1] + cuts[k] for k, o in enumerate(path_offsets)] + [[len(ds_all)]])
+        for _ in range(s.ramp_rounds):
+            v = np.where(on & (dwell > 0) & (ds_all > 0), ds_all / np.maximum(dwell, 1e-12), vmax_px_s)
+            reach = ramped(np.minimum(v, vmax_px_s), ds_all, offs, ramp_accel_px_s2)
+            ramp_floor = np.maximum(speed_floor, np.where(ds_all > 0, ds_all / np.maximum(reach, 1e-9), 0.0))
+            # a gap is crossed no faster than the ramps allow there (its ends are the sprayed points')
+            on, floor = valve(on & (t >= s.switch_off * ramp_floor), ramp_floor, np.maximum(reach, 1e-9))
+            dwell = floored(on, floor, dwell)
+            record.ramp_rounds += 1
     record.switched_off = int((~on).sum())
     return problem.parts(dwell), problem.parts(on), record
 

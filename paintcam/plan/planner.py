@@ -23,18 +23,19 @@ import numpy as np
 
 from ..base import InputError
 from .canvas import TOLERANCE, mm_to_px
-from .lsq import LsqRecord, LsqSettings, solve_flow, solve_lsq
+from .lsq import LsqRecord, LsqSettings, Segments, segment_variables, solve_flow, solve_lsq
 from .paths import Toolpath, disk, min_fill, pocket_paths, raster_paths, region_mask
 from .spray import FlowLaw, SprayProfile, Stroke, stroke_kernel
 from .target import Target
 from .timing import DepositOperator, PaperSolverSettings, SolveRecord, solve_paper
 
-__all__ = ["MODULATIONS", "SOLVERS", "STRATEGIES", "Layer", "Plan", "PlanSettings", "plan", "reference_raster", "simulate",
+__all__ = ["MODULATIONS", "SOLVERS", "SPEED_TIMINGS", "STRATEGIES", "Layer", "Plan", "PlanSettings", "plan", "reference_raster", "simulate",
            "validate_settings"]
 
 STRATEGIES = ("layered", "raster")
 SOLVERS = ("paper", "lsq")
 MODULATIONS = ("speed", "flow")
+SPEED_TIMINGS = ("segments", "points")
 # passes per layer when PlanSettings.max_passes is None: the paper's critical-point solver leaves
 # under-paint that a second pass fills (lsq solves all layers at once, in one pass)
 PASSES = {"paper": 2, "lsq": 1}
@@ -73,6 +74,14 @@ class PlanSettings:
     flow_accel_fraction: float = 0.5  # flow: of the cell's acceleration and jerk, what the plan's ramps use
     flow_piece: float = 0.05        # flow: the shortest stretch at one speed, in stroke diameters
                                     # (these three: the job sets them from the cell, FLOW_PRESETS)
+    speed_timing: str = "segments"  # speed mode, lsq: what the solver times: "segments" (a time per segment
+                                    # between points, each run at its own speed: the plan's time is the
+                                    # machine's) or "points" (a dwell per point; the motion runs a segment at
+                                    # the slower of its ends', so it takes longer than the plan says)
+    speed_accel_mm_s2: float | None = None  # speed mode, lsq: the acceleration (mm/s^2) the planned speeds
+                                    # change within along a line (solve_lsq's ramp rounds); None: the
+                                    # job sets it to the cell's x/y one (no cell: the default gantry's);
+                                    # inf: unlimited (the plan then asks for speed changes no machine makes)
     gap_accel_mm_s2: float = 5000.0 # flow: the acceleration across a spray-off gap inside a line, mm/s^2 (the
                                     # job sets it to the cell's full x/y one); the gap's speed is vmax_mm_s
 
@@ -123,6 +132,8 @@ def validate_settings(s: PlanSettings) -> None:
         raise InputError(f"--lsq-iterations must be a whole number from 1 to 10000, not {s.lsq_iterations!r}")
     if s.modulate not in MODULATIONS:
         raise InputError(f"--modulate must be one of {', '.join(MODULATIONS)}, not '{s.modulate}'")
+    if s.speed_timing not in SPEED_TIMINGS:
+        raise InputError(f"--speed-timing must be one of {', '.join(SPEED_TIMINGS)}, not '{s.speed_timing}'")
     if s.modulate == "flow" and s.solver != "lsq":
         raise InputError("--modulate flow needs --solver lsq (the paper's solver times the dwell only)")
     if not (isinstance(s.flow_levels, int) and 1 <= s.flow_levels <= 32):
@@ -130,6 +141,10 @@ def validate_settings(s: PlanSettings) -> None:
     positive("accel_mm_s2", s.accel_mm_s2)
     positive("jerk_mm_s3", s.jerk_mm_s3)
     positive("gap_accel_mm_s2", s.gap_accel_mm_s2)
+    if s.speed_accel_mm_s2 is not None and not (isinstance(s.speed_accel_mm_s2, (int, float))
+                                                and s.speed_accel_mm_s2 > 0 and not math.isnan(s.speed_accel_mm_s2)):
+        raise InputError(f"--ramp-accel-mm-s2 must be a positive number of mm/s^2 (0 on the command line: "
+                         f"unlimited), not {s.speed_accel_mm_s2!r}")
     if not (isinstance(s.flow_accel_fraction, (int, float)) and 0.05 <= s.flow_accel_fraction <= 1.0):
         raise InputError(f"flow_accel_fraction must be within 0.05-1, not {s.flow_accel_fraction!r}")
     if not (isinstance(s.flow_piece, (int, float)) and 0.0 <= s.flow_piece <= 4.0):
@@ -168,6 +183,10 @@ class Layer:
     solver_records: tuple[SolveRecord | LsqRecord, ...] = ()
     flow: np.ndarray | None = None
     speed: np.ndarray | None = None   # flow mode: each point's speed (mm/s); a segment runs at its slower end's
+    segment_s: np.ndarray | None = None  # speed mode timed by segments: at every point the time (s) of the
+                                         # segment from it to the next point of its path (0 at a path's end);
+                                         # the segment runs at its length over that time, and ``dwell_s`` is
+                                         # half of each sprayed segment beside the point
 
     @property
     def deposit_dwell_s(self) -> np.ndarray:
@@ -198,7 +217,7 @@ class Layer:
         stationary dwell (0)."""
         if self.speed is not None:
             return np.asarray(self.speed, np.float64)
-        ds = self.paths.step_lengths()
+        ds = self.paths.step_lengths()   # (timed by segments: the mean of the two segments' paces)
         return np.divide(ds, self.dwell_s, out=np.zeros_like(ds), where=self.dwell_s > 0)
 
 
@@ -396,11 +415,52 @@ def _plan_lsq(target: Target, strokes: list[Stroke], s: PlanSettings, progress: 
     settings = lsq_settings(s, warm)
     if s.modulate == "flow" and flow is not None:
         return _flow_layers(target, strokes, paths, spacings, s, settings, solver_progress, valve_s, flow)
+    ramp = math.inf if s.speed_accel_mm_s2 is None else s.speed_accel_mm_s2 * ppm
+    if s.speed_timing == "segments" and not any(tp.closed.any() for tp in paths):
+        segs = [segment_variables(tp.xy, tp.offsets) for tp in paths]
+        times, ons, record = solve_lsq(target.intensity, [tp.xy for tp in paths], [sg.length for sg in segs],
+                                       strokes, ppm, s.vmax_mm_s * ppm, settings, progress=solver_progress,
+                                       path_offsets=[sg.offsets for sg in segs], valve_s=valve_s,
+                                       warm=None if warm is None else warm.dwell,
+                                       columns=[sg.columns for sg in segs], ramp_accel_px_s2=ramp)
+        return segment_layers(strokes, paths, spacings, segs, times, ons, (record,), s, ppm)
     dwells, ons, record = solve_lsq(target.intensity, [tp.xy for tp in paths], [tp.step_lengths() for tp in paths],
                                     strokes, ppm, s.vmax_mm_s * ppm, settings, progress=solver_progress,
                                     path_offsets=[tp.offsets for tp in paths], valve_s=valve_s,
-                                    warm=None if warm is None else warm.dwell)
+                                    warm=None if warm is None else warm.dwell, ramp_accel_px_s2=ramp)
     return speed_layers(strokes, paths, spacings, dwells, ons, (record,), s, ppm)
+
+
+def segment_layers(strokes: list[Stroke], paths: list[Toolpath], spacings: list[float], segs: list[Segments],
+                   times: list[np.ndarray], ons: list[np.ndarray], records: tuple, s: PlanSettings, ppm: float
+                   ) -> list[Layer]:
+    """Speed mode's layers from solved segment times (s) and spray masks (:func:`paintcam.plan.lsq.
+    segment_variables`): the sprayed segments' points, split into paths where a segment is off, each point's
+    dwell half of every sprayed segment beside it (a burst's its own), each point's ``segment_s`` the time
+    of the sprayed segment that starts at it (mm)."""
+    layers = []
+    for stroke, tp, sg, tau, on, spacing in zip(strokes, paths, segs, times, ons, spacings):
+        n = len(tp)
+        t_on = np.where(on, np.asarray(tau, np.float64), 0.0)
+        dwell = sg.columns @ t_on
+        after = np.zeros(n, bool)
+        after[sg.start[~sg.burst]] = on[~sg.burst]
+        seg_t = np.zeros(n)
+        seg_t[sg.start[~sg.burst]] = t_on[~sg.burst]
+        before = np.concatenate([[False], after[:-1]])
+        bursting = np.zeros(n, bool)
+        bursting[sg.start[sg.burst]] = on[sg.burst] & (t_on[sg.burst] > 0)
+        kept = after | before | bursting
+        idx = np.flatnonzero(kept)
+        spacing_mm = spacing * stroke.sigma_mm
+        threshold = max(min_fill(stroke.ink_rate, spacing_mm, s.vmax_mm_s), s.tolerance)
+        first = ~before[idx]                      # a kept point not reached by a sprayed segment starts a path
+        offsets = np.concatenate([np.flatnonzero(first), [len(idx)]]).astype(np.int64)
+        kept_tp = Toolpath(tp.xy[idx], offsets, np.zeros(len(offsets) - 1, bool))
+        parts = [kept_tp] if len(idx) else []
+        layers.append(Layer(stroke, _to_mm(parts, ppm), _frozen([dwell[idx]] if parts else []), len(parts),
+                            spacing_mm, threshold, records, segment_s=_frozen([seg_t[idx]] if parts else [])))
+    return layers
 
 
 @dataclass(frozen=True)

@@ -166,8 +166,15 @@ def split_plan(plan: Plan, rects_mm: list[tuple[float, float, float, float]]) ->
             moved = Toolpath(kept.xy - np.array([j0 / ppm, i0 / ppm]), kept.offsets, kept.closed)
             dwell = np.asarray(la.dwell_s)[order].copy()
             dwell.setflags(write=False)
+            seg = None
+            if la.segment_s is not None:
+                # a segment stays where both its ends do (a cut line's last point starts none)
+                seg = np.asarray(la.segment_s)[order].copy()
+                seg[moved.offsets[1:] - 1] = 0.0
+                seg.setflags(write=False)
             layers.append(replace(la, paths=moved, dwell_s=dwell,
                                   flow=None if la.flow is None else np.asarray(la.flow)[order],
-                                  speed=None if la.speed is None else np.asarray(la.speed)[order]))
+                                  speed=None if la.speed is None else np.asarray(la.speed)[order],
+                                  segment_s=seg))
         out.append(Plan(j1 - j0, i1 - i0, ppm, tuple(layers), plan.settings, plan.spray_name, plan.flow_law))
     return out

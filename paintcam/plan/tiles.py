@@ -11,6 +11,9 @@
   radius, plus its line spacing, plus 2 px (the bilinear splat): every pixel the tile's points reach is in
   it, so one tile's solve is an exact block step on the whole canvas's objective. One difference: the valve
   rule (:func:`paintcam.plan.lsq.valve_rule`) sees a line cut at a tile's border as two paths.
+- Speed mode's dwells are timed by points, without ramps (``PlanSettings.speed_timing`` and
+  ``speed_accel_mm_s2`` are not used here yet: a segment and a ramp both reach across a tile's border);
+  the report's ``tiles.speed_timing`` says so, and the motion runs such a plan by its points' rule.
 - Colours: (tile row mod 2, tile column mod 2). Two tiles of one colour are a whole tile apart, and a tile
   is wider than two halos (checked), so their problems share no pixel: a colour's tiles are solved at once,
   in parallel, then the next colour's with their neighbours' new deposits.
@@ -219,7 +222,8 @@ class TiledRecord:
         g = self.grid
         return {"tile_px": g.tile, "halo_px": g.halo, "grid": [g.rows, g.cols], "shift_px": g.tile // 2,
                 "sweeps": self.sweeps, "stop": self.stop, "tile_solves": self.tasks, "cluster": self.client,
-                "peak_worker_rss_bytes": self.peak_worker_bytes, "wall_s": self.wall_s}
+                "peak_worker_rss_bytes": self.peak_worker_bytes, "wall_s": self.wall_s,
+                "speed_timing": "points, no ramps (tiles do not time by segments yet)"}
 
 
 def _save(path: Path, array: np.ndarray) -> None:

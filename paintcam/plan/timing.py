@@ -52,12 +52,15 @@ class DepositOperator:
     """``t -> conv(splat(t at uv), kernel)`` on a grid of ``shape``, and its adjoint.
 
     ``uv``: (n, 2) continuous pixel coordinates; ``kernel``: the stroke's rate on the grid (intensity/s).
+    ``columns``: a sparse (n x m) map from m variables to the points' dwells (the lsq solver's segment
+    times: half of each segment's time to each of its ends); without it the variables are the dwells.
     """
 
-    def __init__(self, uv: np.ndarray, kernel: np.ndarray, shape: tuple[int, int]):
+    def __init__(self, uv: np.ndarray, kernel: np.ndarray, shape: tuple[int, int], columns=None):
         self.uv, self.kernel, self.shape = uv, kernel, shape
         # the splat in the kernel's precision: float32 halves the memory traffic of the solvers' inner loop
-        self._m = splat_matrix(uv, shape).astype(kernel.dtype)
+        m = splat_matrix(uv, shape)
+        self._m = (m if columns is None else (m @ columns).tocsr()).astype(kernel.dtype)
         self._mt = self._m.T.tocsr()
 
     def apply(self, dwell: np.ndarray) -> np.ndarray:
