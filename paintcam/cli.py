@@ -183,6 +183,12 @@ _PLAN_OPTIONS = [
                        "speed may change along a line, so that the machine can run the plan as planned. 0: "
                        "unlimited (a plan the machine runs slower than planned). [default: the cell's x/y "
                        "acceleration]"),
+    click.option("--ramp-jerk-mm-s3", type=click.FloatRange(min=0.0), default=None,
+                  help="--modulate speed, --solver lsq: the jerk (mm/s^3) of those speed changes, which the plan "
+                       "then makes as the machine's motion does (window by window, at zero acceleration "
+                       "between). 0: no jerk limit (acceleration only). [default: none; if the cell's motion then "
+                       "runs the plan more than RMSE 0.005 from it, the job plans again with the cell's x/y jerk "
+                       "and keeps whichever executed wall is closer to the picture]"),
     click.option("--max-passes", type=click.IntRange(1, 10), default=None,
                   help="--solver paper: sub-iterations per layer, while regions at that stroke size remain "
                        "[default: 2]."),
@@ -273,7 +279,7 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
                     scheduler: str | None = None, workers: int | None = None, sweeps: int = 3,
                     station_height_mm: float | None = None, picture_tiles: bool = False,
                     speed_timing: str = PlanSettings.speed_timing, ramp_accel_mm_s2: float | None = None,
-                    **rest) -> dict:
+                    ramp_jerk_mm_s3: float | None = None, **rest) -> dict:
     """The keyword arguments of :func:`paintcam.job.plan_job` from the plan options."""
     from .job import MotionOptions, StartCanvas, StationOptions, TileOptions
     from .measure import measured_figures, read_measured
@@ -341,7 +347,9 @@ def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None
                             solver=solver, max_passes=max_passes, time_weight=time_weight, over_weight=over_weight,
                             lsq_iterations=lsq_iterations, modulate=modulate, speed_timing=speed_timing,
                             speed_accel_mm_s2=None if ramp_accel_mm_s2 is None else
-                            math.inf if ramp_accel_mm_s2 == 0 else ramp_accel_mm_s2)
+                            math.inf if ramp_accel_mm_s2 == 0 else ramp_accel_mm_s2,
+                            speed_jerk_mm_s3=None if ramp_jerk_mm_s3 is None else
+                            math.inf if ramp_jerk_mm_s3 == 0 else ramp_jerk_mm_s3)
     return dict(settings=settings, auto=auto, motion=MotionOptions(not no_motion, valve_delay_s, loop_iterations,
                                                                 loop_time_weight),
                 stations=stations, start=start, tiles=tiles, **rest)

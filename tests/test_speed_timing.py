@@ -80,15 +80,15 @@ def test_a_gap_crossed_slowly_is_long_enough_for_the_valve():
     assert nb == 0
 
 
-def _too_fast(layer: Layer, accel: float) -> float:
+def _too_fast(layer: Layer, accel: float, jerk: float = float("inf")) -> float:
     """The fraction of a layer's sprayed segments faster than 1.5 x what its path's other sprayed segments let
-    the machine reach within ``accel`` (mm/s^2)."""
+    the machine reach within ``accel`` (mm/s^2) and ``jerk`` (mm/s^3, the motion's windows of half a sigma)."""
     tp = layer.paths
     seg = np.r_[np.hypot(*np.diff(tp.xy, axis=0).T), 0.0]
     st = np.asarray(layer.segment_s)
     on = st > 0
     v = np.where(on, seg / np.where(on, st, 1.0), 1000.0)
-    return float(np.mean(v[on] > 1.5 * ramped(v, seg, tp.offsets, accel)[on]))
+    return float(np.mean(v[on] > 1.5 * ramped(v, seg, tp.offsets, accel, jerk, 0.5 * layer.stroke.sigma_mm)[on]))
 
 
 def test_a_plan_within_the_acceleration_is_feasible_and_run_as_planned():
@@ -141,3 +141,74 @@ def test_a_plan_timed_by_segments_reads_back_with_its_segment_times(tmp_path):
     left, right = split_plan(p, [(0.0, 7.5, 0.0, 10.0), (7.5, 40.0, 0.0, 10.0)])
     np.testing.assert_array_equal(left.layers[0].segment_s, [0.2, 0.0])
     np.testing.assert_array_equal(right.layers[0].segment_s, [0.2, 0.0])
+
+
+def test_reachable_is_the_motions_reachable_speed_elementwise(rng):
+    from paintcam.motion.trajectory import reachable_speed
+    from paintcam.plan.lsq import reachable
+
+    v, length = rng.uniform(0.0, 600.0, 500), rng.uniform(0.0, 60.0, 500)
+    for a, j in ((2500.0, 25_000.0), (5000.0, 250_000.0)):   # the UR10, the default gantry
+        mine = reachable(v, length, a, j)
+        theirs = np.array([reachable_speed(x, ell, a, j) for x, ell in zip(v, length)])
+        np.testing.assert_allclose(mine, theirs, rtol=1e-12, atol=1e-9)
+
+
+def test_jerk_limited_ramps_are_the_motions_windows(rng):
+    """With the jerk, a line's speeds change window by window, as the motion's knot passes do: on windows of
+    one segment each the forward pass is exactly theirs (zero acceleration at every knot), and the ramps are
+    never above the acceleration-only ones."""
+    from paintcam.motion.trajectory import reachable_speed
+
+    a, j, w = 2500.0, 25_000.0, 1.5
+    n = 200
+    v = np.where(np.arange(n) < 20, 30.0, 400.0)       # slow, then as fast as the painting cap
+    ds = np.full(n, w)
+    r = ramped(v, ds, np.array([0, n]), a, j, w)
+    expect = [30.0]
+    for i in range(1, n):
+        expect.append(min(v[i], reachable_speed(expect[-1], w, a, j)))
+    np.testing.assert_allclose(r, np.array(expect), rtol=1e-9)
+    # 40 windows (60 mm) after the slow stretch the motion has gained only 91 mm/s; acceleration alone
+    # would allow sqrt(30^2 + 2 a 60) = 549 (all of it)
+    assert 90.0 < r[60] < 130.0 and ramped(v, ds, np.array([0, n]), a)[60] == 400.0
+    # random speeds on paths of half-window segments: below the acceleration-only ramps, and every step
+    # within the gain a window allows, shared by its segments
+    ds = rng.uniform(0.3, 0.9, 600)
+    v = rng.uniform(10.0, 400.0, 600)
+    offsets = np.array([0, 250, 600])
+    r = ramped(v, ds, offsets, a, j, w)
+    assert np.all(r <= ramped(v, ds, offsets, a) + 1e-9) and np.all(r <= v + 1e-9)
+    for i in range(600 - 1):
+        if i + 1 in offsets:
+            continue
+        for lo, hi in ((r[i], r[i + 1]), (r[i + 1], r[i])):
+            assert hi <= lo + (reachable_speed(lo, w, a, j) - lo) * ds[i] / w + 1e-9
+
+
+@pytest.mark.parametrize("bad", [0.0, -5.0, float("nan")])
+def test_a_bad_ramp_jerk_is_refused_in_one_line(bad):
+    with pytest.raises(InputError, match="ramp-jerk-mm-s3"):
+        validate_settings(PlanSettings(speed_jerk_mm_s3=bad))
+
+
+def test_the_ur10_runs_a_plan_ramped_with_its_jerk_closer_to_it():
+    """The sample 150 mm wide, 27/9 mm, on the UR10 (a / j = 0.1 s): ramped by the acceleration alone, many
+    sprayed segments are faster than the motion's windows can reach; ramped with the jerk too, almost none,
+    and the arm runs the plan closer to it."""
+    from paintcam.motion import execute, load_cell
+    from paintcam.plan import load_gray, make_target, plan
+    from paintcam.plan.spray import load_profile
+
+    cell = load_cell("samples/cells/ur10.toml")
+    target = make_target(load_gray("samples/cameraman.png"), 150.0, 1.0)
+    figures = {}
+    for name, jerk in (("accel", None), ("jerk", 25_000.0)):
+        p = plan(target, load_profile("paper-2015"), PlanSettings(strokes_mm=(27.0, 9.0), vmax_mm_s=400.0,
+                                                                   speed_accel_mm_s2=2500.0, speed_jerk_mm_s3=jerk))
+        ex = execute(p, MotionSettings(limits=cell.limits, loop_iterations=4))
+        figures[name] = ([_too_fast(la, 2500.0, 25_000.0) for la in p.layers], ex.figures["rmse_vs_plan"])
+    # measured: 32 % and 35 % of the segments too fast -> none; 0.0042 -> 0.0027 from the plan (at 600 mm:
+    # 0.0111 -> 0.0028)
+    assert min(figures["accel"][0]) > 0.1 and max(figures["jerk"][0]) < 0.01
+    assert figures["jerk"][1] < 0.75 * figures["accel"][1]

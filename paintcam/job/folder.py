@@ -182,7 +182,7 @@ def _cell_painting(cell, settings: PlanSettings, motion: MotionOptions) -> tuple
         speed = None
     elif settings.speed_accel_mm_s2 is None:
         # speed mode: the plan's speed changes along a line within the cell's acceleration (no cell, --no-motion:
-        # the default gantry's)
+        # the default gantry's); its jerk only if the motion then misses the plan (plan_target_job)
         from ..motion import default_gantry
 
         lim = (cell if cell is not None else default_gantry()).limits

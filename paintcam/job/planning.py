@@ -47,6 +47,7 @@ from .folder import (
     picture_tile_files,
     write_job,
 )
+from .programs import MODELLED_RMSE
 from .wall import StationOptions, plan_grid_wall, plan_tiled_wall, plan_wall, station_seams, validate_stations
 
 __all__ = ["StartCanvas", "TileOptions", "plan_job", "plan_target_job"]
@@ -269,6 +270,56 @@ def _plan_tiles(target: Target, profile: SprayProfile, settings: PlanSettings, t
     return result, record.as_dict()
 
 
+def _cell_jerk(cell: Any) -> float:
+    lim = cell.limits
+    return float(lim.jerk_mm_s3[0] if lim.isotropic else min(lim.jerk_mm_s3[:2]))
+
+
+def _jerk_replan_wanted(job: FinishedJob, settings: PlanSettings, cell: Any) -> bool:
+    """Speed mode planned within the acceleration alone (no ``--ramp-jerk-mm-s3``), and the cell's motion runs
+    it more than :data:`MODELLED_RMSE` from it."""
+    import math
+
+    return (job.executed is not None and settings.modulate == "speed" and settings.solver == "lsq"
+            and settings.strategy != "raster" and settings.speed_jerk_mm_s3 is None
+            and settings.speed_accel_mm_s2 is not None and math.isfinite(settings.speed_accel_mm_s2)
+            and math.isfinite(_cell_jerk(cell)) and job.report["execution"]["rmse_vs_plan"] > MODELLED_RMSE)
+
+
+def _jerk_replan(job: FinishedJob, target: Target, profile: SprayProfile, settings: PlanSettings, cell: Any,
+                 motion: MotionOptions, extra: dict[str, Any], messages: list[str], part, started: float
+                 ) -> FinishedJob:
+    """Plan again with the ramps the motion makes, the cell's jerk too (its windows start and end at zero
+    acceleration, so a soft arm gains speed far more slowly than its acceleration says), and keep whichever
+    executed wall is closer to the picture. Measured (docs/benchmarks.md, "Plans the machine can run"): the
+    UR10 on the sample at 600 mm, 0.0111 -> 0.0028 from the plan and RMSE 0.0634 -> 0.0627 against the
+    picture; where the acceleration alone already keeps the motion within 0.005 (moon, coins, rocket) the jerk
+    costs quality (moon 0.0187 -> 0.0245: its floors over-paint around every dark spot), so it is not the
+    default."""
+    jerk = _cell_jerk(cell)
+    first = job.report["execution"]
+    again = plan(target, profile, dataclasses.replace(settings, speed_jerk_mm_s3=jerk),
+                 progress=part(0.88, 0.94, f"planning again within the cell's jerk ({jerk:g} mm/s^3): "))
+    second = finish_job(again, target, cell, motion, extra, messages, part(0.94, 0.97, "motion: "), started=started)
+    then = second.report["execution"]
+
+    def figures(e: dict[str, Any]) -> dict[str, float]:
+        return {"rmse_vs_plan": e["rmse_vs_plan"], "rmse_vs_target": e["quality_vs_target"]["rmse"],
+                "time_s": e["time_s"]}
+
+    keep_jerk = then["quality_vs_target"]["rmse"] <= first["quality_vs_target"]["rmse"]
+    kept = second if keep_jerk else job
+    kept.report["jerk_replan"] = {"trigger_rmse_vs_plan": MODELLED_RMSE, "jerk_mm_s3": jerk,
+                                  "acceleration_only": figures(first), "with_jerk": figures(then),
+                                  "kept": "with_jerk" if keep_jerk else "acceleration_only"}
+    kept.report["messages"].append(
+        f"the motion ran the plan RMSE {first['rmse_vs_plan']:.4f} from it (over {MODELLED_RMSE:g}): planned again "
+        f"with the cell's jerk ({jerk:g} mm/s^3) too, {then['rmse_vs_plan']:.4f} from it; executed RMSE against "
+        f"the picture {then['quality_vs_target']['rmse']:.4f} against {first['quality_vs_target']['rmse']:.4f}: "
+        f"kept the plan {'with' if keep_jerk else 'without'} the jerk (--ramp-jerk-mm-s3 chooses)")
+    return dataclasses.replace(kept, compute_s=second.compute_s)
+
+
 def plan_target_job(target: Target, out: Path, profile: SprayProfile, settings: PlanSettings, the_cell: Any,
                     motion: MotionOptions, cell_notes: list[str], source: dict[str, Any],
                     compare_raster: bool = False, progress: Progress | None = None, auto: AutoSettings | None = None,
@@ -322,6 +373,8 @@ def plan_target_job(target: Target, out: Path, profile: SprayProfile, settings: 
         progress("writing the job folder", 0.88)
     job = finish_job(result, target, the_cell, motion, extra, messages, part(0.88, 0.97, "motion: "),
                      started=started)
+    if auto is None and tiles is None and _jerk_replan_wanted(job, settings, the_cell):
+        job = _jerk_replan(job, target, profile, settings, the_cell, motion, extra, messages, part, started)
     if start is not None:
         job = _with_closed_loop(job, original, start)
     if tiles is not None and tiles[0].picture_tiles:

@@ -68,9 +68,11 @@ def _speed_timing(plan: Plan) -> dict[str, Any]:
     if plan.settings.modulate != "speed" or plan.settings.solver != "lsq":
         return {}
     segments = any(layer.segment_s is not None for layer in plan.layers)
-    accel = plan.settings.speed_accel_mm_s2
+    accel, jerk = plan.settings.speed_accel_mm_s2, plan.settings.speed_jerk_mm_s3
+    ramps = accel is not None and math.isfinite(accel)
     return {"speed_timing": "segments" if segments else "points",
-            "ramp_accel_mm_s2": accel if accel is not None and math.isfinite(accel) else None}
+            "ramp_accel_mm_s2": accel if ramps else None,
+            "ramp_jerk_mm_s3": jerk if ramps and jerk is not None and math.isfinite(jerk) else None}
 
 
 def plan_report(plan: Plan, target: np.ndarray, final_canvas: np.ndarray, compute_s: float,

@@ -375,7 +375,8 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
               progress: Callable[[float], None] | None = None,
               path_offsets: Sequence[np.ndarray] | None = None, valve_s: tuple[float, float] = (0.0, 0.0),
               warm: np.ndarray | None = None, columns: Sequence[csr_matrix] | None = None,
-              ramp_accel_px_s2: float = math.inf) -> tuple[list[np.ndarray], list[np.ndarray], LsqRecord]:
+              ramp_accel_px_s2: float = math.inf, ramp_jerk_px_s3: float = math.inf,
+              ramp_window_px: Sequence[float] | None = None) -> tuple[list[np.ndarray], list[np.ndarray], LsqRecord]:
     """Dwell (s) per point of every layer (0 where switched off), the on/off masks, and the record.
 
     With ``columns`` (per layer, :func:`segment_variables`) the variables are not the points' dwells but
@@ -400,6 +401,8 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     valve closed, at the same speed), applies the valve rule again (a gap crossed at those speeds) and
     re-solves, warm-started. (Switching off at 0.9 of the floor, where off beats the over-paint on its own,
     took the UR10's plan of the sample from RMSE 0.064 to 0.187: neighbours go off together.)
+    ``ramp_jerk_px_s3`` (finite): the ramps are the motion's, with that jerk and knots every
+    ``ramp_window_px[k]`` along layer k's lines (:func:`ramped`).
     """
     s = settings
     record = LsqRecord()
@@ -472,9 +475,11 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     dwell = floored(on, floor, t)
     if math.isfinite(ramp_accel_px_s2) and path_offsets is not None:
         offs = np.concatenate([np.asarray(o)[:-1] + cuts[k] for k, o in enumerate(path_offsets)] + [[len(ds_all)]])
+        window = np.repeat(np.asarray(ramp_window_px if ramp_window_px is not None else [0.0] * len(ds), np.float64),
+                           np.diff(cuts))
         for _ in range(s.ramp_rounds):
             v = np.where(on & (dwell > 0) & (ds_all > 0), ds_all / np.maximum(dwell, 1e-12), vmax_px_s)
-            reach = ramped(np.minimum(v, vmax_px_s), ds_all, offs, ramp_accel_px_s2)
+            reach = ramped(np.minimum(v, vmax_px_s), ds_all, offs, ramp_accel_px_s2, ramp_jerk_px_s3, window)
             ramp_floor = np.maximum(speed_floor, np.where(ds_all > 0, ds_all / np.maximum(reach, 1e-9), 0.0))
             # a gap is crossed no faster than the ramps allow there (its ends are the sprayed points')
             on, floor = valve(on & (t >= s.switch_off * ramp_floor), ramp_floor, np.maximum(reach, 1e-9))
@@ -536,13 +541,42 @@ def adjust_levels(k: np.ndarray, q: np.ndarray, more: np.ndarray, offsets: np.nd
     return want
 
 
-def ramped(v: np.ndarray, ds: np.ndarray, offsets: np.ndarray, accel: float) -> np.ndarray:
+def reachable(v: np.ndarray, length: np.ndarray, accel: float, jerk: float) -> np.ndarray:
+    """The highest speeds reachable from ``v`` (or able to come down to it) within ``length``, starting and
+    ending at zero acceleration, under ``accel`` and ``jerk`` (any consistent units): elementwise, the
+    closed form of ``paintcam.motion``'s ``reachable_speed`` (a change ``dv`` below ``accel^2 / jerk`` takes
+    ``2 sqrt(dv / jerk)`` and covers ``(2 v + dv) sqrt(dv / jerk)``; a larger one also cruises at ``accel``)."""
+    v = np.asarray(v, dtype=np.float64)
+    length = np.maximum(np.asarray(length, dtype=np.float64), 0.0)
+    # small change: x = sqrt(dv), x^3 + 2 v x - L sqrt(j) = 0 (Cardano; one real root, the discriminant > 0)
+    p, q = 2.0 * v, -length * math.sqrt(jerk)
+    disc = np.sqrt(q * q / 4.0 + p ** 3 / 27.0)
+    x = np.cbrt(-q / 2.0 + disc) + np.cbrt(-q / 2.0 - disc)
+    dv = x * x
+    big = dv >= accel * accel / jerk   # with a constant-acceleration phase: dv^2/(2a) + dv (a/(2j) + v/a) + v a/j - L = 0
+    if big.any():
+        qa, qb, qc = 1.0 / (2.0 * accel), accel / (2.0 * jerk) + v / accel, v * accel / jerk - length
+        dv = np.where(big, (-qb + np.sqrt(np.maximum(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa), dv)
+    return v + np.maximum(dv, 0.0)
+
+
+def ramped(v: np.ndarray, ds: np.ndarray, offsets: np.ndarray, accel: float, jerk: float = math.inf,
+           window: float | np.ndarray = 0.0) -> np.ndarray:
     """The highest speeds (px/s) at or below ``v`` along every path (``offsets``) whose changes from point
     to point keep within ``accel`` (px/s^2): ``v_j^2 <= v_i^2 + 2 accel |s_j - s_i|`` both ways, the running
     minima of ``v^2 -/+ 2 accel s`` (closed form of the forward and backward passes). Each path starts and
-    ends at its own speed (the motion's run-ins bring the gun there)."""
+    ends at its own speed (the motion's run-ins bring the gun there).
+
+    With a finite ``jerk`` (px/s^3) the changes are the motion's: it changes speed window by window, at
+    zero acceleration at every knot between windows (``window`` px long: the motion's ``window_sigma`` of
+    the layer's stroke; one value, or one per point), so a window can add at most :func:`reachable` of its
+    length, and a segment ``ds`` of it that share (at least one segment a window). A forward and a backward
+    pass, all paths in step."""
     if not math.isfinite(accel) or len(v) == 0:
         return v
+    if math.isfinite(jerk):
+        return _ramped_jerk(np.asarray(v, dtype=np.float64), np.asarray(ds, dtype=np.float64),
+                            np.asarray(offsets), accel, jerk, np.broadcast_to(np.asarray(window, np.float64), v.shape))
     s = np.cumsum(ds) - ds                     # arc length at every point, along the concatenated paths
     path = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
     u = v * v
@@ -552,6 +586,28 @@ def ramped(v: np.ndarray, ds: np.ndarray, offsets: np.ndarray, accel: float) -> 
     bwd = np.minimum.accumulate((u + 2.0 * accel * s - big * (path.max() - path))[::-1])[::-1] \
         + big * (path.max() - path) - 2.0 * accel * s
     return np.sqrt(np.maximum(np.minimum(np.minimum(fwd, bwd), u), 0.0))
+
+
+def _ramped_jerk(v: np.ndarray, ds: np.ndarray, offsets: np.ndarray, accel: float, jerk: float,
+                 window: np.ndarray) -> np.ndarray:
+    """:func:`ramped` with the jerk: the k-th point of every path at once, forward then backward."""
+    v = v.copy()
+    starts, ends = np.asarray(offsets[:-1]), np.asarray(offsets[1:])
+    longest = int((ends - starts).max()) if len(starts) else 0
+
+    def gain(prev: np.ndarray, seg: np.ndarray, w: np.ndarray) -> np.ndarray:
+        w = np.maximum(w, seg)
+        return prev + (reachable(prev, w, accel, jerk) - prev) * np.where(w > 0, seg / np.where(w > 0, w, 1.0), 0.0)
+
+    for k in range(1, longest):               # forward: point a + k from a + k - 1
+        live = starts + k < ends
+        i = starts[live] + k
+        v[i] = np.minimum(v[i], gain(v[i - 1], ds[i - 1], window[i - 1]))
+    for k in range(1, longest):               # backward: point b - 1 - k from b - k
+        live = ends - 1 - k >= starts
+        i = ends[live] - 1 - k
+        v[i] = np.minimum(v[i], gain(v[i + 1], ds[i], window[i]))
+    return v
 
 
 def segment_times(v: np.ndarray, seg_len: np.ndarray, offsets: np.ndarray, ramp: np.ndarray | None = None

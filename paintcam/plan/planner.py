@@ -82,6 +82,11 @@ class PlanSettings:
                                     # change within along a line (solve_lsq's ramp rounds); None: the
                                     # job sets it to the cell's x/y one (no cell: the default gantry's);
                                     # inf: unlimited (the plan then asks for speed changes no machine makes)
+    speed_jerk_mm_s3: float | None = None   # speed mode, lsq: the jerk (mm/s^3) of those ramps, which change
+                                    # speed as the motion does, at zero acceleration every
+                                    # ``speed_window_sigma`` stroke sigmas; None or inf: no jerk limit
+                                    # (the job plans again with the cell's if its motion misses the plan)
+    speed_window_sigma: float = 0.5 # the motion's painting window (paintcam.motion.MotionSettings.window_sigma)
     gap_accel_mm_s2: float = 5000.0 # flow: the acceleration across a spray-off gap inside a line, mm/s^2 (the
                                     # job sets it to the cell's full x/y one); the gap's speed is vmax_mm_s
 
@@ -145,6 +150,12 @@ def validate_settings(s: PlanSettings) -> None:
                                                 and s.speed_accel_mm_s2 > 0 and not math.isnan(s.speed_accel_mm_s2)):
         raise InputError(f"--ramp-accel-mm-s2 must be a positive number of mm/s^2 (0 on the command line: "
                          f"unlimited), not {s.speed_accel_mm_s2!r}")
+    if s.speed_jerk_mm_s3 is not None and not (isinstance(s.speed_jerk_mm_s3, (int, float))
+                                               and s.speed_jerk_mm_s3 > 0 and not math.isnan(s.speed_jerk_mm_s3)):
+        raise InputError(f"--ramp-jerk-mm-s3 must be a positive number of mm/s^3 (0 on the command line: "
+                         f"no jerk limit), not {s.speed_jerk_mm_s3!r}")
+    if not (isinstance(s.speed_window_sigma, (int, float)) and 0.0 < s.speed_window_sigma <= 100.0):
+        raise InputError(f"speed_window_sigma must be within 0-100 stroke sigmas, not {s.speed_window_sigma!r}")
     if not (isinstance(s.flow_accel_fraction, (int, float)) and 0.05 <= s.flow_accel_fraction <= 1.0):
         raise InputError(f"flow_accel_fraction must be within 0.05-1, not {s.flow_accel_fraction!r}")
     if not (isinstance(s.flow_piece, (int, float)) and 0.0 <= s.flow_piece <= 4.0):
@@ -416,18 +427,22 @@ def _plan_lsq(target: Target, strokes: list[Stroke], s: PlanSettings, progress: 
     if s.modulate == "flow" and flow is not None:
         return _flow_layers(target, strokes, paths, spacings, s, settings, solver_progress, valve_s, flow)
     ramp = math.inf if s.speed_accel_mm_s2 is None else s.speed_accel_mm_s2 * ppm
+    jerk = math.inf if s.speed_jerk_mm_s3 is None else s.speed_jerk_mm_s3 * ppm
+    windows = [s.speed_window_sigma * st.sigma_mm * ppm for st in strokes]
     if s.speed_timing == "segments" and not any(tp.closed.any() for tp in paths):
         segs = [segment_variables(tp.xy, tp.offsets) for tp in paths]
         times, ons, record = solve_lsq(target.intensity, [tp.xy for tp in paths], [sg.length for sg in segs],
                                        strokes, ppm, s.vmax_mm_s * ppm, settings, progress=solver_progress,
                                        path_offsets=[sg.offsets for sg in segs], valve_s=valve_s,
                                        warm=None if warm is None else warm.dwell,
-                                       columns=[sg.columns for sg in segs], ramp_accel_px_s2=ramp)
+                                       columns=[sg.columns for sg in segs], ramp_accel_px_s2=ramp,
+                                       ramp_jerk_px_s3=jerk, ramp_window_px=windows)
         return segment_layers(strokes, paths, spacings, segs, times, ons, (record,), s, ppm)
     dwells, ons, record = solve_lsq(target.intensity, [tp.xy for tp in paths], [tp.step_lengths() for tp in paths],
                                     strokes, ppm, s.vmax_mm_s * ppm, settings, progress=solver_progress,
                                     path_offsets=[tp.offsets for tp in paths], valve_s=valve_s,
-                                    warm=None if warm is None else warm.dwell, ramp_accel_px_s2=ramp)
+                                    warm=None if warm is None else warm.dwell, ramp_accel_px_s2=ramp,
+                                    ramp_jerk_px_s3=jerk, ramp_window_px=windows)
     return speed_layers(strokes, paths, spacings, dwells, ons, (record,), s, ppm)
 
 
