@@ -2,11 +2,15 @@
 acceleration limit (before) and by segments within the cell's acceleration (after, the default), each run
 through the motion stage on its cell; one table row each.
 
-    python benchmarks/speed_plans.py PICTURE WIDTH_MM [--cell CELL.toml] [--time-weight W] [--keep DIR]
+    python benchmarks/speed_plans.py PICTURE WIDTH_MM [--cell CELL.toml] [--time-weight W] [--keep DIR] [--jerk J]
 
 Each plan is ``paintcam plan PICTURE --width-mm WIDTH_MM [--cell CELL]`` into a job folder (DIR/before and
 DIR/after with ``--keep``, else a temporary one); the figures are its report.json's. Run it alone on the
 machine: the plan and the motion's loop are timed.
+
+With ``--jerk J`` (mm/s^3) the two rows are instead the ramps within the acceleration alone
+(``--ramp-jerk-mm-s3 0``) and with the jerk ``J`` too (docs/benchmarks.md, "The jerk, when the motion misses
+the plan").
 """
 
 from __future__ import annotations
@@ -19,6 +23,10 @@ from pathlib import Path
 
 RUNS = (("before (points, no ramps)", ["--speed-timing", "points", "--ramp-accel-mm-s2", "0"]),
         ("after (segments, ramps)", []))
+
+
+def jerk_runs(jerk: str) -> tuple:
+    return (("acceleration only", ["--ramp-jerk-mm-s3", "0"]), (f"with the jerk ({jerk} mm/s^3)", ["--ramp-jerk-mm-s3", jerk]))
 
 
 def _option(name: str) -> str | None:
@@ -43,7 +51,7 @@ def row(label: str, r: dict) -> str:
 
 def main() -> None:
     args = [a for i, a in enumerate(sys.argv[1:], 1)
-            if not a.startswith("--") and sys.argv[i - 1] not in ("--cell", "--time-weight", "--keep")]
+            if not a.startswith("--") and sys.argv[i - 1] not in ("--cell", "--time-weight", "--keep", "--jerk")]
     if len(args) != 2:
         sys.exit(__doc__.strip().splitlines()[4].strip())
     picture, width = args
@@ -53,12 +61,14 @@ def main() -> None:
         if value is not None:
             extra += [name, value]
     keep = _option("--keep")
+    jerk = _option("--jerk")
+    runs = RUNS if jerk is None else jerk_runs(jerk)
     base = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="speed_plans_"))
     print("| plan | paint time | executed | over paint | spray on / links / dynamics | valve switches "
           "| RMSE vs target, plan / executed | executed SSIM | over-painted, plan / executed | executed vs plan "
           "| plan compute |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for (label, options), name in zip(RUNS, ("before", "after")):
+    for (label, options), name in zip(runs, ("before", "after")):
         out = base / name
         cmd = ["paintcam", "plan", picture, "--width-mm", width, *extra, *options, "-o", str(out), "-q"]
         done = subprocess.run(cmd, capture_output=True, text=True)

@@ -1,13 +1,16 @@
 """Tiled against monolithic: one picture planned by tiles on a local Dask cluster and in one piece.
 
     python benchmarks/tiles.py PICTURE WIDTH_MM TILE_PX [--ppm 1] [--sweeps 3] [--workers 2] [--strokes 81,27,9]
-                               [--no-mono] [--crop W:H]
+                               [--no-mono] [--crop W:H] [--timing segments|points] [--accel 5000] [--motion]
 
 Prints one JSON line per plan and a Markdown table: wall time, peak memory (the client; each worker's from
 its tiles), RMSE against the target (whole canvas, in the seams: within a halo of a border two tiles share,
 and elsewhere), paint time, and the tiled canvas against the monolithic one in the seams and elsewhere; then
 the objective and RMSE after each sweep, and the tiles' solve times. The tiled plan runs first, so the peak
-memory printed for it is the client's alone. Run it alone on the machine.
+memory printed for it is the client's alone. Run it alone on the machine. ``--timing`` and ``--accel``
+(mm/s^2; 0: no ramps) are speed mode's timing and ramps, by default what a job on the default gantry plans;
+``--motion`` also runs each plan through the default gantry's motion (its loop) and prints how far the
+executed canvas is from the plan and the machine's time over the paint time.
 """
 
 from __future__ import annotations
@@ -48,6 +51,14 @@ def peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def executed(p) -> dict:
+    """The default gantry's motion of plan ``p`` (its loop): executed against planned, and time over paint."""
+    from paintcam.motion import MotionSettings, execute
+
+    f = execute(p, MotionSettings()).figures
+    return {"rmse_vs_plan": round(f["rmse_vs_plan"], 5), "over_paint_time": round(f["time_s"] / p.paint_time_s, 4)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("picture")
@@ -59,6 +70,9 @@ def main() -> None:
     ap.add_argument("--strokes", default="81,27,9")
     ap.add_argument("--no-mono", action="store_true")
     ap.add_argument("--crop", default=None, help="crop the picture to this aspect ratio first, W:H, centred")
+    ap.add_argument("--timing", default="segments", choices=("segments", "points"))
+    ap.add_argument("--accel", type=float, default=5000.0)
+    ap.add_argument("--motion", action="store_true")
     args = ap.parse_args()
     gray = cv2.imread(args.picture, cv2.IMREAD_GRAYSCALE)
     if gray is None:
@@ -74,11 +88,13 @@ def main() -> None:
             gray = gray[(h - nh) // 2:(h - nh) // 2 + nh]
     target = make_target(gray.astype(np.float64) / 255.0, args.width_mm, args.ppm)
     profile = load_profile("paper-2015")
-    settings = PlanSettings(strokes_mm=tuple(float(v) for v in args.strokes.split(",")))
+    settings = PlanSettings(strokes_mm=tuple(float(v) for v in args.strokes.split(",")), speed_timing=args.timing,
+                            speed_accel_mm_s2=args.accel if args.accel > 0 else None)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     h, w = target.intensity.shape
     print(f"# tiles: {Path(args.picture).name} {w} x {h} px ({args.width_mm:g} mm at {args.ppm:g} px/mm), "
-          f"tiles of {args.tile_px} px, {args.workers} workers, {platform.machine()}, commit {commit}", flush=True)
+          f"tiles of {args.tile_px} px, {args.workers} workers, {platform.machine()}, commit {commit}, timed by "
+          f"{args.timing}, ramps {args.accel:g} mm/s^2", flush=True)
     t0 = time.perf_counter()
     with open_cluster(workers=args.workers) as client:
         t_up = time.perf_counter() - t0
@@ -148,7 +164,10 @@ def main() -> None:
         f"{n} worker(s) {predicted_wall_s(record.tasks, n):,.1f} s" for n in (1, 2, 4, 16, 64))
         + f"; critical path of the colour order {predicted_wall_s(record.tasks, 0):,.1f} s")
     print(json.dumps({"tasks": record.tasks}))
+    if args.motion:
+        print(json.dumps({"executed_tiled": executed(tiled), "executed_monolithic": executed(mono) if row_m else None}))
 
 
 if __name__ == "__main__":
     main()
+

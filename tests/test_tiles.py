@@ -18,6 +18,7 @@ import pytest
 
 from paintcam.base import InputError, ResourceError
 from paintcam.cli import main
+from paintcam.motion import MotionSettings, execute
 from paintcam.plan import (PlanSettings, TileGrid, load_profile, make_target, plan, plan_tiled, quality, simulate,
                            stitch)
 from paintcam.plan.canvas import deposit
@@ -41,8 +42,8 @@ def small_target():
 
 @pytest.fixture(scope="module")
 def monolithic(small_target):
-    # the problem the tiles solve: timed by points, no ramps
-    p = plan(small_target, load_profile("paper-2015"), PlanSettings(speed_timing="points"))
+    # the problem the tiles solve: timed by segments (the default), within the default gantry's acceleration
+    p = plan(small_target, load_profile("paper-2015"), PlanSettings(speed_accel_mm_s2=5000.0))
     return p, quality(simulate(p)[-1], small_target.intensity)
 
 
@@ -110,8 +111,8 @@ def test_a_tiles_problem_is_an_exact_block_of_the_whole_objective(rng):
 def test_tiled_plan_matches_the_monolithic_one(small_target, monolithic, dask_client, tmp_path):
     """The worst case for seams: a 240 mm canvas in four 120 px tiles, whose halos (58 px) cover most of it."""
     mono, q_mono = monolithic
-    tiled, record = plan_tiled(small_target, load_profile("paper-2015"), PlanSettings(), 120, dask_client,
-                               tmp_path / "tiles", sweeps=3, tol=0.0)
+    tiled, record = plan_tiled(small_target, load_profile("paper-2015"), PlanSettings(speed_accel_mm_s2=5000.0),
+                               120, dask_client, tmp_path / "tiles", sweeps=3, tol=0.0)
     q = quality(simulate(tiled)[-1], small_target.intensity)
     assert (record.grid.rows, record.grid.cols) == (2, 2)
     assert q.rmse <= 1.05 * q_mono.rmse
@@ -124,6 +125,13 @@ def test_tiled_plan_matches_the_monolithic_one(small_target, monolithic, dask_cl
     assert [s["grid_shift_px"] for s in record.sweeps] == [0, 60, 0]
     assert len(record.tasks) == 4 + 9 + 4
     assert all(t["seconds"] > 0 and t["peak_rss_bytes"] > 0 for t in record.tasks)
+    # timed by segments within the ramps, as in one piece: the motion runs the tiled plan as closely as the
+    # monolithic one (measured 0.0049 against 0.0054; the same tiles timed by points: 0.0121, 1.27 x its paint)
+    assert record.as_dict()["speed_timing"].startswith("segments")
+    assert all(la.segment_s is not None for la in tiled.layers if len(la.paths))
+    runs = {name: execute(p, MotionSettings(loop_iterations=2)).figures for name, p in (("mono", mono), ("tiled", tiled))}
+    assert runs["tiled"]["rmse_vs_plan"] <= 1.1 * runs["mono"]["rmse_vs_plan"]
+    assert runs["tiled"]["time_s"] / tiled.paint_time_s <= 1.05 * runs["mono"]["time_s"] / mono.paint_time_s
 
 
 def _worker_pids(client) -> dict[str, int]:

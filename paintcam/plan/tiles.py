@@ -11,9 +11,15 @@
   radius, plus its line spacing, plus 2 px (the bilinear splat): every pixel the tile's points reach is in
   it, so one tile's solve is an exact block step on the whole canvas's objective. One difference: the valve
   rule (:func:`paintcam.plan.lsq.valve_rule`) sees a line cut at a tile's border as two paths.
-- Speed mode's dwells are timed by points, without ramps (``PlanSettings.speed_timing`` and
-  ``speed_accel_mm_s2`` are not used here yet: a segment and a ramp both reach across a tile's border);
-  the report's ``tiles.speed_timing`` says so, and the motion runs such a plan by its points' rule.
+- Speed mode timed by segments (``PlanSettings.speed_timing``, the default): the variables are the lines'
+  segments (:func:`paintcam.plan.lsq.segment_variables`), each owned by the tile that owns its first point;
+  a tile's problem holds the points its segments touch (a segment across the border lays half its paint on
+  the neighbour's point), and the paint held fixed is every other segment's, on the points around the tile
+  and on the tile's own. The ramps (``speed_accel_mm_s2``, ``speed_jerk_mm_s3``) run along each tile's
+  pieces of line: a piece starts and ends at its own speed at the tile's border, as a line does at the
+  canvas's edge (the shifted grid's tiles hold the last grid's borders inside them, where the ramps see
+  them; the last sweep's borders they do not). Timed by points (``speed_timing = "points"``), a point's
+  dwell is the variable, without ramps.
 - Colours: (tile row mod 2, tile column mod 2). Two tiles of one colour are a whole tile apart, and a tile
   is wider than two halos (checked), so their problems share no pixel: a colour's tiles are solved at once,
   in parallel, then the next colour's with their neighbours' new deposits.
@@ -58,9 +64,9 @@ import numpy as np
 
 from ..base import InputError, ResourceError, atomic_write_bytes, cluster_figures, submit
 from .canvas import TOLERANCE, deposit
-from .lsq import LsqRecord, LsqSettings, solve_lsq
+from .lsq import LsqRecord, LsqSettings, Segments, segment_variables, solve_lsq
 from .paths import region_mask
-from .planner import Plan, PlanSettings, lsq_lines, lsq_settings, speed_layers, validate_settings
+from .planner import Plan, PlanSettings, lsq_lines, lsq_settings, segment_layers, speed_layers, validate_settings
 from .spray import SprayProfile, Stroke, stroke_kernel
 from .target import Target, canvas_region
 
@@ -179,6 +185,9 @@ class TileCommon:
     vmax_px_s: float
     lsq: LsqSettings
     valve_s: tuple[float, float]
+    ramp_accel_px_s2: float = math.inf       # speed mode timed by segments: the ramps (solve_lsq)
+    ramp_jerk_px_s3: float = math.inf
+    ramp_window_px: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -195,6 +204,8 @@ class TileJob:
     warm: np.ndarray | None
     fixed_uv: tuple[np.ndarray, ...]
     fixed_dwell: tuple[np.ndarray, ...]
+    columns: tuple[Any, ...] | None = None   # timed by segments: per layer the tile's points x its segments
+                                             # (``uv`` the points, ``ds`` and ``offsets`` the segments')
 
 
 @dataclass
@@ -213,6 +224,7 @@ class TiledRecord:
     quality: dict[str, float | None] = field(default_factory=dict)   # the final canvas, as Quality.as_dict()
     bands: dict[str, float] = field(default_factory=dict)    # squared error and pixels in ``bands_px``
     ink: float = 0.0                                         # the target's sum of intensity (px)
+    speed_timing: str = "points"                             # what the tiles timed: "segments" or "points"
 
     @property
     def peak_worker_bytes(self) -> int:
@@ -223,7 +235,8 @@ class TiledRecord:
         return {"tile_px": g.tile, "halo_px": g.halo, "grid": [g.rows, g.cols], "shift_px": g.tile // 2,
                 "sweeps": self.sweeps, "stop": self.stop, "tile_solves": self.tasks, "cluster": self.client,
                 "peak_worker_rss_bytes": self.peak_worker_bytes, "wall_s": self.wall_s,
-                "speed_timing": "points, no ramps (tiles do not time by segments yet)"}
+                "speed_timing": self.speed_timing if self.speed_timing == "points" else
+                "segments, ramps along each tile's pieces of line"}
 
 
 def _save(path: Path, array: np.ndarray) -> None:
@@ -269,13 +282,17 @@ def solve_tile(job: TileJob, common: TileCommon) -> dict[str, Any]:
     uvs = [np.asarray(uv, np.float64) - shift for uv in job.uv]
     n = sum(len(u) for u in uvs)
     if n == 0:
-        dwells, ons, record = [np.zeros(0) for _ in uvs], [np.zeros(0, bool) for _ in uvs], LsqRecord()
+        dwells, ons, record = [np.zeros(len(d)) for d in job.ds], [np.zeros(len(d), bool) for d in job.ds], LsqRecord()
     else:
         target = np.load(Path(common.folder) / _name("target", job.grid, i, j))
         fixed = _paint(job.fixed_uv, job.fixed_dwell, common.strokes, common.px_per_mm, (y0, x0), shape)
         dwells, ons, record = solve_lsq(target - fixed, uvs, list(job.ds), list(common.strokes), common.px_per_mm,
                                         common.vmax_px_s, common.lsq, path_offsets=list(job.offsets),
-                                        valve_s=common.valve_s, warm=job.warm)
+                                        valve_s=common.valve_s, warm=job.warm,
+                                        columns=None if job.columns is None else list(job.columns),
+                                        ramp_accel_px_s2=common.ramp_accel_px_s2 if job.columns is not None
+                                        else math.inf, ramp_jerk_px_s3=common.ramp_jerk_px_s3,
+                                        ramp_window_px=common.ramp_window_px)
     return {"index": (i, j), "dwell": [np.asarray(d, np.float32) for d in dwells], "on": list(ons),
             "free": record.free_dwell, "seconds": time.perf_counter() - started, "points": n,
             "peak_rss_bytes": _peak_rss_bytes()}
@@ -458,19 +475,37 @@ def plan_tiled(target: Target | PictureTarget, profile: SprayProfile, settings: 
     paths, _ = lsq_lines(mask, strokes, settings, ppm)
     del mask
     lsq = lsq_settings(settings)
+    # timed by segments (the lsq lines are open): the variables are the segments, owned by their first point's tile
+    by_segments = settings.speed_timing == "segments"
+    segs: list[Segments] | None = [segment_variables(tp.xy, tp.offsets) for tp in paths] if by_segments else None
+    ramp = settings.speed_accel_mm_s2
+    jerk = settings.speed_jerk_mm_s3
     common = TileCommon(used, str(folder), tuple(strokes), ppm, settings.vmax_mm_s * ppm, lsq,
-                        (profile.min_on_s, profile.min_off_s))
+                        (profile.min_on_s, profile.min_off_s),
+                        math.inf if ramp is None else ramp * ppm, math.inf if jerk is None else jerk * ppm,
+                        tuple(settings.speed_window_sigma * st.sigma_mm * ppm for st in strokes))
     warm_common = replace(common, lsq=replace(lsq, warm_fraction=WARM_FRACTION))
     shared = client.scatter(common, broadcast=True)
     shared_warm = client.scatter(warm_common, broadcast=True)
     xy = [tp.xy for tp in paths]
-    ds_all = [tp.step_lengths() for tp in paths]
+    ds_all = [sg.length for sg in segs] if segs is not None else [tp.step_lengths() for tp in paths]
     reach = [st.radius_mm * ppm + 2.0 for st in strokes]
     binned = [_Points(xy, g, reach) for g in used]
-    members = [{(i, j): [_pieces(o, tp.offsets, i * g.cols + j) for o, tp in zip(b.owner, paths)]
-                for i, j in g.indices()} for g, b in zip(used, binned)]
-    dwells = [np.zeros(len(tp.xy)) for tp in paths]
-    ons = [np.zeros(len(tp.xy), bool) for tp in paths]
+    if segs is not None:
+        csc = [sg.columns.tocsc() for sg in segs]
+        members = [{(i, j): [_pieces(o[sg.start], sg.offsets, i * g.cols + j) for o, sg in zip(b.owner, segs)]
+                    for i, j in g.indices()} for g, b in zip(used, binned)]
+    else:
+        members = [{(i, j): [_pieces(o, tp.offsets, i * g.cols + j) for o, tp in zip(b.owner, paths)]
+                    for i, j in g.indices()} for g, b in zip(used, binned)]
+    # the variables (points' dwells, or segments' times) and their spray masks; ``point_dwell`` the points'
+    dwells = [np.zeros(len(d)) for d in ds_all]
+    ons = [np.zeros(len(d), bool) for d in ds_all]
+
+    def point_dwell() -> list[np.ndarray]:
+        if segs is None:
+            return dwells
+        return [sg.columns @ np.where(on, d, 0.0) for sg, d, on in zip(segs, dwells, ons)]
     free: list[np.ndarray] | None = None
     record = TiledRecord(grid, folder=str(folder), ink=ink)
     record.client = cluster_figures(client)
@@ -483,14 +518,20 @@ def plan_tiled(target: Target | PictureTarget, profile: SprayProfile, settings: 
         g, b = used[gi], binned[gi]
         for colour in range(4):
             futures = {}
+            at_points = point_dwell()
             for i, j in [ij for ij in g.indices() if g.colour(*ij) == colour]:
                 own = members[gi][(i, j)]
                 fixed = [b.near(k, g.ext(i, j), g.neighbours(i, j), i * g.cols + j) for k in range(len(paths))]
                 warm = None if free is None else np.concatenate([free[k][ix] for k, (ix, _) in enumerate(own)])
-                job = TileJob(gi, (i, j), tuple(xy[k][ix] for k, (ix, _) in enumerate(own)),
-                              tuple(ds_all[k][ix] for k, (ix, _) in enumerate(own)), tuple(off for _, off in own),
-                              warm, tuple(xy[k][f] for k, f in enumerate(fixed)),
-                              tuple(dwells[k][f].astype(np.float32) for k, f in enumerate(fixed)))
+                if segs is None:
+                    job = TileJob(gi, (i, j), tuple(xy[k][ix] for k, (ix, _) in enumerate(own)),
+                                  tuple(ds_all[k][ix] for k, (ix, _) in enumerate(own)), tuple(off for _, off in own),
+                                  warm, tuple(xy[k][f] for k, f in enumerate(fixed)),
+                                  tuple(dwells[k][f].astype(np.float32) for k, f in enumerate(fixed)))
+                else:
+                    tile = i * g.cols + j
+                    mine = [order[starts[tile]:starts[tile + 1]] for order, starts in b.by_tile]
+                    job = _segment_job(gi, (i, j), own, mine, xy, ds_all, csc, dwells, ons, at_points, fixed, warm)
                 fut = submit(client, solve_tile, job, shared if warm is None else shared_warm, retries=retries,
                              pure=False, key=f"tile-{sweep}-{i}-{j}-{time.time_ns()}")
                 futures[fut] = (i, j)
@@ -512,7 +553,7 @@ def plan_tiled(target: Target | PictureTarget, profile: SprayProfile, settings: 
                     ons[k][ix] = out["on"][k]
                     if out["free"] is not None:
                         if free is None:
-                            free = [np.zeros(len(tp.xy), np.float32) for tp in paths]
+                            free = [np.zeros(len(d), np.float32) for d in ds_all]
                         free[k][ix] = out["free"][at:at + len(ix)]
                     at += len(ix)
                 record.tasks.append({"sweep": sweep, "grid": gi, "tile": [i, j], "colour": colour,
@@ -522,8 +563,8 @@ def plan_tiled(target: Target | PictureTarget, profile: SprayProfile, settings: 
                 if progress:
                     progress(f"sweep {sweep}/{sweeps}: tile {done - sum(1 for t in record.tasks if t['sweep'] < sweep)}"
                              f"/{len(g.indices())}", done / total_tasks)
-        figures = _evaluate(client, shared, grid, binned[0], xy, dwells)
-        paint = float(sum(d.sum() for d in dwells))
+        figures = _evaluate(client, shared, grid, binned[0], xy, point_dwell())
+        paint = float(sum(d.sum() for d in point_dwell()))
         objective = figures["misfit"] + lsq.time_weight * paint
         n_else = figures["n"] - figures["n_seam"]
         record.sweeps.append({
@@ -540,13 +581,46 @@ def plan_tiled(target: Target | PictureTarget, profile: SprayProfile, settings: 
         record.stop = f"{len(record.sweeps)} sweeps"
     if progress:
         progress("the canvas's figures", 1.0)
-    figures = _evaluate(client, shared, grid, binned[0], xy, dwells, full=True, bands_px=bands_px)
+    figures = _evaluate(client, shared, grid, binned[0], xy, point_dwell(), full=True, bands_px=bands_px)
     record.quality = _quality(figures)
     record.bands = {"sq": figures["sq_band"], "n": figures["n_band"]}
-    layers = speed_layers(strokes, paths, spacings, dwells, ons, (), settings, ppm)
+    record.speed_timing = "segments" if segs is not None else "points"
+    if segs is not None:
+        layers = segment_layers(strokes, paths, spacings, segs, dwells, ons, (), settings, ppm)
+    else:
+        layers = speed_layers(strokes, paths, spacings, dwells, ons, (), settings, ppm)
     record.wall_s = time.perf_counter() - started
     plan = Plan(w, h, ppm, tuple(layers), settings, profile.name, None)
     return plan, record
+
+
+def _segment_job(gi: int, index: tuple[int, int], own: list, own_points: list[np.ndarray], xy: list[np.ndarray],
+                 lengths: list[np.ndarray], csc: list[Any], times: list[np.ndarray], ons: list[np.ndarray],
+                 at_points: list[np.ndarray], near: list[np.ndarray], warm: np.ndarray | None) -> TileJob:
+    """A tile's job timed by segments: per layer the points its segments ``own`` touch, its segments' lengths
+    and local offsets, the map between them, and the paint of every other segment held fixed: on the other
+    tiles' points around the tile (``near``) and on the tile's own points (``own_points``), each point's
+    paint less what the tile's segments lay there."""
+    uv, ds, offs, cols, fixed_uv, fixed_dwell = [], [], [], [], [], []
+    for k, (ix, off) in enumerate(own):
+        c = csc[k][:, ix]
+        pts = np.unique(c.indices).astype(np.int64)
+        local = c[pts, :].tocsr()
+        held = np.union1d(near[k], own_points[k]).astype(np.int64)
+        other = at_points[k][held].astype(np.float64)
+        mine = local @ np.where(ons[k][ix], times[k][ix], 0.0)
+        at = np.searchsorted(held, pts)
+        inside = (at < len(held)) & (held[np.minimum(at, len(held) - 1)] == pts)
+        other[at[inside]] -= mine[inside]
+        keep = other > 1e-12
+        uv.append(xy[k][pts])
+        ds.append(lengths[k][ix])
+        offs.append(off)
+        cols.append(local)
+        fixed_uv.append(xy[k][held[keep]])
+        fixed_dwell.append(other[keep].astype(np.float32))
+    return TileJob(gi, index, tuple(uv), tuple(ds), tuple(offs), warm, tuple(fixed_uv), tuple(fixed_dwell),
+                   tuple(cols))
 
 
 WARM_FRACTION = 0.34   # a tile's later sweeps: its free solve from its last one, for this fraction of its
