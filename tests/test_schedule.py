@@ -133,7 +133,7 @@ def test_weight_search_raises_the_overpaint_weight_while_overpaint_binds_and_sta
     calls = []
     base = PlanSettings(time_weight=0.1, over_weight=80.0)
     rmse_bound, over_bound = 0.05 * 1.2 * 1.08, 0.02 * 1.5   # at ow 80 over-paint binds first (tw 0.1)
-    best, tried = search_weights(_model(calls), base, rmse_bound, over_bound, max_plans=20)
+    best, tried, _ = search_weights(_model(calls), base, rmse_bound, over_bound, max_plans=20)
     assert best is not None and violation(best[1], rmse_bound, over_bound) is None
     feasible = [c for c in tried if violation(c, rmse_bound, over_bound) is None]
     assert best[1].paint_time_s == min(c.paint_time_s for c in feasible)
@@ -145,19 +145,23 @@ def test_weight_search_raises_the_overpaint_weight_while_overpaint_binds_and_sta
 
 
 def test_weight_search_stops_at_the_rmse_bound_and_keeps_to_its_budget():
-    from paintcam.plan.schedule import search_weights
+    from paintcam.plan.schedule import excess, search_weights
 
     calls = []
     # no over-paint bound: only the time weight moves, and the over-paint weight stays the default
-    best, tried = search_weights(_model(calls), PlanSettings(time_weight=0.1), 0.05 * 1.3, None, max_plans=20)
+    best, tried, _ = search_weights(_model(calls), PlanSettings(time_weight=0.1), 0.05 * 1.3, None, max_plans=20)
     assert {ow for _, ow in calls} == {80.0}
     assert best[1].rmse <= 0.05 * 1.3 and best[1].time_weight > 0.1   # went up from 0.1
     # the bracket is narrowed towards the bound (here at time weight 0.25), not just halved: within 2 %
     # of it after the bracketing (0.16 feasible, 0.256 not) and two steps; halving gave 0.228
     assert 0.245 <= best[1].time_weight <= 0.25
     calls.clear()
-    search_weights(_model(calls), PlanSettings(time_weight=0.1), 0.05 * 1.0001, 1e-9, max_plans=4)
+    best, tried, closest = search_weights(_model(calls), PlanSettings(time_weight=0.1), 0.05 * 1.0001, 1e-9,
+                                          max_plans=4)
     assert len(calls) == 4                                   # nothing feasible: stops at the budget
+    # ... and hands back the plan closest to the bounds, as planned (not its weights, to be planned again)
+    assert best is None and closest is not None
+    assert closest[1] == min(tried, key=lambda c: excess(c, 0.05 * 1.0001, 1e-9))
 
 
 def test_pick_with_an_overpaint_bound_takes_the_fastest_feasible_else_the_least_excess():
@@ -186,7 +190,7 @@ def test_weight_search_keeps_to_the_ssim_floor_and_narrows_towards_it():
 
     calls = []
     # RMSE alone would allow time weight 0.25 (see above); SSIM >= 0.91 allows 0.2
-    best, tried = search_weights(_ssim_model(calls), PlanSettings(time_weight=0.1), 0.05 * 1.3, None,
+    best, tried, _ = search_weights(_ssim_model(calls), PlanSettings(time_weight=0.1), 0.05 * 1.3, None,
                                  max_plans=20, ssim_floor=0.91)
     assert best[1].ssim >= 0.91 and violation(best[1], 0.05 * 1.3, None, 0.91) is None
     # interpolated towards the floor (not the RMSE bound, at 0.25): within 3 % of its time weight (0.2)
@@ -307,3 +311,24 @@ def test_the_bounded_search_over_schedules_on_two_workers_agrees_with_one():
         [(k.strokes_mm, k.time_weight, k.over_weight, k.paint_time_s) for k in serial.candidates]
     assert parallel.chosen == serial.chosen and parallel.met == serial.met
     assert parallel.plan.paint_time_s == pytest.approx(serial.plan.paint_time_s, rel=1e-12)
+
+
+def test_a_search_that_meets_no_bound_delivers_the_closest_plan_as_it_measured_it():
+    # A plan depends on where its solve started (the search warm-starts each plan from the last), so the
+    # closest candidate's weights planned again differ from it (cameraman, 800 mm: 7.6 % over-painted in the
+    # search, 21.8 % planned again). The plan delivered is the one that was measured.
+    from paintcam.plan import quality, simulate
+
+    target = make_target(blob_picture(), 160.0, 1.0)
+    settings = PlanSettings(vmax_mm_s=500.0, lsq_iterations=40, speed_accel_mm_s2=5000.0)
+    choice = choose_schedule(target, PROFILE, settings,
+                             AutoSettings(range_mm=(8.0, 32.0), schedules=((32.0, 8.0),), quality=1.0, overpaint=0.01,
+                                          search=True, max_plans=4))
+    assert not choice.met and len(choice.candidates) == 4
+    q = quality(simulate(choice.plan)[-1], target.intensity)
+    print(f"\nclosest: {choice.chosen.label}, RMSE {choice.chosen.rmse:.5f}, delivered {q.rmse:.5f}")
+    assert q.rmse == pytest.approx(choice.chosen.rmse, rel=1e-9)
+    assert q.overpaint_fraction == choice.chosen.overpaint_fraction
+    assert choice.plan.paint_time_s == pytest.approx(choice.chosen.paint_time_s, rel=1e-12)
+    assert choice.chosen == min(choice.candidates, key=lambda c: (max(c.rmse / (1.0 * choice.raster.rmse),
+                                                                     c.overpaint_fraction / choice.overpaint_bound)))

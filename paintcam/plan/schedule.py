@@ -234,7 +234,7 @@ def _inside(lo: float, hi: float, c_lo: Candidate, c_hi: Candidate, broken: str,
 
 def search_weights(run: Callable[[PlanSettings], tuple[Plan, Candidate]], base: PlanSettings, rmse_bound: float,
                    over_bound: float | None, max_plans: int = 12, ssim_floor: float | None = None
-                   ) -> tuple[tuple[Plan, Candidate] | None, list[Candidate]]:
+                   ) -> tuple[tuple[Plan, Candidate] | None, list[Candidate], tuple[Plan, Candidate] | None]:
     """The fastest plan of ``base``'s schedule within the bounds, over the lsq time and over-paint weights.
 
     Paint time falls as the time weight rises, while RMSE and over-paint rise and SSIM falls; a heavier
@@ -259,10 +259,14 @@ def search_weights(run: Callable[[PlanSettings], tuple[Plan, Candidate]], base: 
       above; otherwise it ends (a heavier over-paint weight only costs RMSE).
 
     At most ``max_plans`` plans. ``run`` plans one setting. Returns the fastest feasible plan and its
-    candidate (None if there is none) and every candidate, in the order planned.
+    candidate (None if there is none), every candidate, in the order planned, and the plan closest to the
+    bounds (:func:`excess`) with its candidate: a plan depends on where its solve started (the warm starts),
+    so planning the closest candidate's weights again would not give its figures (cameraman, time weight
+    0.0064, over-paint weight 320: 8,809 s and 7.6 % over-painted warm, 10,380 s and 21.8 % cold).
     """
     tried: dict[tuple[float, float], Candidate] = {}
     best: tuple[Plan, Candidate] | None = None
+    closest: tuple[Plan, Candidate] | None = None
     cap = base.over_weight * OVER_CAP
 
     def key(tw: float, ow: float) -> tuple[float, float]:
@@ -270,12 +274,15 @@ def search_weights(run: Callable[[PlanSettings], tuple[Plan, Candidate]], base: 
 
     def at(tw: float, ow: float) -> str | None:
         """'ok', the violated bound, or None when the budget is spent."""
-        nonlocal best
+        nonlocal best, closest
         if key(tw, ow) not in tried:
             if len(tried) >= max_plans:
                 return None
             p, c = run(replace(base, time_weight=tw, over_weight=ow))
             tried[key(tw, ow)] = c
+            if closest is None or (excess(c, rmse_bound, over_bound, ssim_floor)
+                                   < excess(closest[1], rmse_bound, over_bound, ssim_floor)):
+                closest = (p, c)
             if violation(c, rmse_bound, over_bound, ssim_floor) is None and (best is None or c.paint_time_s < best[1].paint_time_s):
                 best = (p, c)
         return violation(tried[key(tw, ow)], rmse_bound, over_bound, ssim_floor) or "ok"
@@ -332,7 +339,7 @@ def search_weights(run: Callable[[PlanSettings], tuple[Plan, Candidate]], base: 
         if lo is not None:  # the next bracket is about as wide as this one
             up = down = max(hi / lo, 1.05)
         tw, ow = hi, heavier(hi, ow)
-    return best, list(tried.values())
+    return best, list(tried.values()), closest
 
 
 def choose_schedule(target: Target, profile: SprayProfile, settings: PlanSettings, auto: AutoSettings,
@@ -383,7 +390,7 @@ def _pool_size(asked: int | None, jobs: int, target: Target) -> int:
 def _search_schedule(target: Target, profile: SprayProfile, settings: PlanSettings, auto: AutoSettings,
                      strokes: tuple[float, ...], bounds: tuple[float, float | None, float | None],
                      note: Callable[[PlanSettings], None] | None = None
-                     ) -> tuple[tuple[Plan, Candidate] | None, list[Candidate]]:
+                     ) -> tuple[tuple[Plan, Candidate] | None, list[Candidate], tuple[Plan, Candidate] | None]:
     """:func:`search_weights` on one schedule within ``bounds`` (RMSE bound, over-paint bound, SSIM floor);
     each plan after the first starts from the last one's free solve. ``note`` hears of each plan first."""
     last: list[np.ndarray] = []
@@ -425,7 +432,7 @@ def _search_schedules(target: Target, profile: SprayProfile, settings: PlanSetti
               None if auto.ssim_drop is None else raster.ssim - auto.ssim_drop)
     rmse_bound, over_bound, ssim_floor = bounds
     workers = _pool_size(auto.workers, len(schedules), target)
-    searches: list[tuple[tuple[Plan, Candidate] | None, list[Candidate]]] = []
+    searches: list[tuple[tuple[Plan, Candidate] | None, list[Candidate], tuple[Plan, Candidate] | None]] = []
     if workers == 1:
         for strokes in schedules:
             searches.append(_search_schedule(target, profile, settings, auto, strokes, bounds, note))
@@ -439,15 +446,14 @@ def _search_schedules(target: Target, profile: SprayProfile, settings: PlanSetti
                 searches.append(future.result())
                 if progress:
                     progress(f"{k + 1}/{len(schedules)} schedules searched", (k + 1) / len(schedules))
-    found = [best for best, _ in searches if best is not None]
-    candidates = [c for _, tried in searches for c in tried]
+    found = [best for best, _, _ in searches if best is not None]
+    candidates = [c for _, tried, _ in searches for c in tried]
     if found:
         best, met = min(found, key=lambda pc: pc[1].paint_time_s), True
-    else:  # none within the bounds: re-plan the closest candidate (its plan was not kept)
-        k, met = pick(candidates, rmse_bound, over_bound, ssim_floor)
-        c = candidates[k]
-        best = (plan(target, profile, replace(settings, strokes_mm=c.strokes_mm, time_weight=c.time_weight,
-                                              over_weight=c.over_weight)), c)
+    else:  # none within the bounds: the closest plan of all, as it was planned
+        best = min((near for _, _, near in searches if near is not None),
+                   key=lambda pc: excess(pc[1], rmse_bound, over_bound, ssim_floor))
+        met = False
     return Choice(best[0], best[1], tuple(candidates), raster, raster_plan, auto.quality, met, auto.overpaint,
                   auto.ssim_drop)
 
@@ -462,13 +468,16 @@ def pick(candidates: list[Candidate], rmse_bound: float, over_bound: float | Non
     within = [k for k, c in enumerate(candidates) if violation(c, rmse_bound, over_bound, ssim_floor) is None]
     if within:
         return min(within, key=lambda k: candidates[k].paint_time_s), True
+    return min(range(len(candidates)), key=lambda k: excess(candidates[k], rmse_bound, over_bound, ssim_floor)), False
 
-    def excess(c: Candidate) -> float:
-        e = c.rmse / rmse_bound
-        if over_bound is not None:
-            e = max(e, c.overpaint_fraction / max(over_bound, 1e-12))
-        if ssim_floor is not None:
-            e = max(e, (1.0 - c.ssim) / max(1.0 - ssim_floor, 1e-12))
-        return e
 
-    return min(range(len(candidates)), key=lambda k: excess(candidates[k])), False
+def excess(c: Candidate, rmse_bound: float, over_bound: float | None = None,
+           ssim_floor: float | None = None) -> float:
+    """How far ``c`` is from the bounds: the largest of ``rmse / rmse_bound``, ``over-paint / over_bound`` and
+    ``(1 - ssim) / (1 - ssim_floor)`` (at most 1 within them)."""
+    e = c.rmse / rmse_bound
+    if over_bound is not None:
+        e = max(e, c.overpaint_fraction / max(over_bound, 1e-12))
+    if ssim_floor is not None:
+        e = max(e, (1.0 - c.ssim) / max(1.0 - ssim_floor, 1e-12))
+    return e
