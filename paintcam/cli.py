@@ -19,7 +19,7 @@ from . import __version__, summaries
 from .base import InputError, PaintcamError
 from .job import DEFAULT_OVERLAP_MM
 from .motion import MotionSettings
-from .plan import MODULATIONS, SOLVERS, SPEED_TIMINGS, STRATEGIES, PlanSettings
+from .plan import MODULATIONS, OVER_WEIGHTS, SOLVERS, SPEED_TIMINGS, STRATEGIES, PlanSettings
 
 __all__ = ["cli", "main"]
 
@@ -196,9 +196,11 @@ _PLAN_OPTIONS = [
                   help="--solver lsq: what a second of paint time is worth, in mm^2 of squared intensity "
                        "error. Higher: faster and coarser; 0: the best picture whatever the time "
                        "(docs/benchmarks.md has the trade-off)."),
-    click.option("--over-weight", type=float, default=PlanSettings.over_weight, show_default=True,
+    click.option("--over-weight", type=float, default=None,
                   help="--solver lsq: how much more a unit of over-paint costs than a unit of under-paint (paint "
-                       "cannot be taken off). Higher: less over-paint, more under-paint and paint time."),
+                       "cannot be taken off). Higher: less over-paint, more under-paint and paint time. "
+                       f"Default: {OVER_WEIGHTS['speed']:g} in speed mode, {OVER_WEIGHTS['flow']:g} in flow "
+                       "mode (whose speed stays constant, so it over-paints far less at the same weight)."),
     click.option("--lsq-iterations", type=int, default=PlanSettings.lsq_iterations, show_default=True,
                   help="--solver lsq: L-BFGS iterations per layer for the solve without the speed floor (at "
                        "least three layers' worth; the solve with the floor gets half). More: closer to the "
@@ -272,7 +274,7 @@ def _plan_options(f):
 def _plan_arguments(strokes_mm: str, stroke_range_mm: str, quality: float | None, max_overpaint: float | None,
                     max_ssim_drop: float | None,
                     vmax_mm_s: float, strategy: str, solver: str, max_passes: int | None, time_weight: float,
-                    over_weight: float, lsq_iterations: int, valve_delay_s: float, modulate: str,
+                    over_weight: float | None, lsq_iterations: int, valve_delay_s: float, modulate: str,
                     loop_iterations: int | None, station_width_mm: float | None, station_overlap_mm: float | None,
                     no_motion: bool = False, loop_time_weight: float = MotionSettings.loop_time_weight,
                     start_canvas: Path | None = None, from_layer: int | None = None, tile_px: int | None = None,

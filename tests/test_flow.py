@@ -407,3 +407,27 @@ def test_a_gap_inside_a_line_is_crossed_at_the_machines_speed(monkeypatch):
           f"against {whole.time_s:.1f} s with whole segments; the walls differ by RMSE {same:.5f}")
     assert same <= 5e-4     # the 4 ms samples straddle the new vertex differently
     assert lm.time_s < 0.9 * whole.time_s
+
+
+def test_flow_mode_at_its_default_weight_paints_a_better_wall_than_speed_mode_in_about_its_time(tmp_path):
+    """Issue 16's bar, on a 200 mm crop of the sample at the paper's strokes: flow mode's default plan (over-paint
+    weight 20, plotted against speed mode's 80 in docs/benchmarks.md) is no worse than speed mode's default in
+    RMSE, SSIM or over-painted pixels, in at most 1.15 x its paint time (measured: RMSE 0.0724 against 0.0833,
+    SSIM 0.743 against 0.724, over-paint 10.1 % against 15.4 %, paint time 1.127 x)."""
+    assert PlanSettings(modulate="flow").over_weight == 20.0 and PlanSettings().over_weight == 80.0
+    assert PlanSettings(modulate="flow", over_weight=80.0).over_weight == 80.0   # a given weight stays
+    pic = tmp_path / "crop.png"
+    cv2.imwrite(str(pic), cv2.imread("samples/cameraman.png", cv2.IMREAD_GRAYSCALE)[100:400, 250:550])
+    reports = {}
+    for mode in ("speed", "flow"):
+        out = tmp_path / mode
+        assert main(["plan", str(pic), "-o", str(out), "--width-mm", "200", "--modulate", mode, "-q",
+                     "--no-motion"]) == 0
+        reports[mode] = json.loads((out / "report.json").read_text())
+    s, f = (reports[m]["quality"] for m in ("speed", "flow"))
+    ratio = reports["flow"]["paint_time_s"] / reports["speed"]["paint_time_s"]
+    print(f"\nflow / speed: paint time {ratio:.3f} x; RMSE {f['rmse']:.4f} / {s['rmse']:.4f}, SSIM {f['ssim']:.3f} / "
+          f"{s['ssim']:.3f}, over-paint {f['overpaint_fraction']:.3f} / {s['overpaint_fraction']:.3f}")
+    assert f["rmse"] <= s["rmse"] and f["ssim"] >= s["ssim"]
+    assert f["overpaint_fraction"] <= s["overpaint_fraction"]
+    assert ratio <= 1.15

@@ -88,7 +88,10 @@ def test_the_video_opens_with_its_frames_rate_and_size(job):
 def test_it_starts_on_the_bare_wall_and_ends_on_the_executed_canvas(job):
     p, mo, path, _, frames = job
     first = _grey(frames[0])
-    assert first[_off_marker(frames[0])].min() >= 245        # the bare wall (mp4v decodes white as 250-253)
+    wall = first[_off_marker(frames[0])]
+    # the bare wall: mp4v decodes white as 250-253, and an 8 x 8 block may ring down to 240 (the flow plan's first
+    # frame, two pixels at the frame's corner); paint at t = 0 would be a stroke's disk, hundreds of pixels
+    assert wall.min() >= 235 and np.mean(wall < 245) < 1e-3
     executed = cv2.resize(to_gray8(executed_canvas(p, mo)), (FRAME_W, PICTURE_H), interpolation=cv2.INTER_LINEAR)
     still = cv2.imread(str(path.with_name("timelapse_last.png")), cv2.IMREAD_GRAYSCALE)[:PICTURE_H]
     diff = np.abs(still.astype(int) - executed)

@@ -28,7 +28,7 @@ from __future__ import annotations
 from .canvas import TOLERANCE, Quality, convolve, deposit, gather, mm_to_px, quality, splat
 from .lsq import LsqSettings
 from .paths import Toolpath
-from .planner import (FLOW_PRESETS, MODULATIONS, SOLVERS, SPEED_TIMINGS, STRATEGIES, Layer, Plan, PlanSettings, Warm, flow_preset,
+from .planner import (FLOW_PRESETS, MODULATIONS, OVER_WEIGHTS, SOLVERS, SPEED_TIMINGS, STRATEGIES, Layer, Plan, PlanSettings, Warm, flow_preset,
                       free_dwell, plan,
                       reference_raster, simulate, validate_settings)
 from .schedule import AutoSettings, Candidate, Choice, choose_schedule, validate_auto
@@ -39,7 +39,7 @@ from .tiles import PictureTarget, TileGrid, TiledRecord, plan_tiled, tile_canvas
 from .timing import DepositOperator, PaperSolverSettings
 
 __all__ = [
-    "FLOW_PRESETS", "MODULATIONS", "FlowLaw", "SOLVERS", "SPEED_TIMINGS", "STRATEGIES", "TOLERANCE", "AutoSettings", "Candidate", "Choice", "DepositOperator", "Layer",
+    "FLOW_PRESETS", "MODULATIONS", "OVER_WEIGHTS", "FlowLaw", "SOLVERS", "SPEED_TIMINGS", "STRATEGIES", "TOLERANCE", "AutoSettings", "Candidate", "Choice", "DepositOperator", "Layer",
     "LsqSettings", "PaperSolverSettings", "Plan", "PlanSettings", "Quality", "SprayProfile", "Station", "Stroke",
     "Target", "Toolpath", "check_memory", "choose_schedule", "convolve", "deposit", "estimate_memory_bytes",
     "corrected_profile_text", "flow_preset", "gather", "known_profiles", "profile_path", "load_gray", "load_profile", "make_target", "missing", "mm_to_px", "plan", "plan_stations",

@@ -29,7 +29,7 @@ from .spray import FlowLaw, SprayProfile, Stroke, stroke_kernel
 from .target import Target
 from .timing import DepositOperator, PaperSolverSettings, SolveRecord, solve_paper
 
-__all__ = ["MODULATIONS", "SOLVERS", "SPEED_TIMINGS", "STRATEGIES", "Layer", "Plan", "PlanSettings", "plan", "reference_raster", "simulate",
+__all__ = ["MODULATIONS", "OVER_WEIGHTS", "SOLVERS", "SPEED_TIMINGS", "STRATEGIES", "Layer", "Plan", "PlanSettings", "plan", "reference_raster", "simulate",
            "validate_settings"]
 
 STRATEGIES = ("layered", "raster")
@@ -57,7 +57,8 @@ class PlanSettings:
     step_px: float = 1.0            # path points at most this far apart (canvas pixels)
     tolerance: float = TOLERANCE
     max_refinements: int = 10       # paper solver: over-paint refinements per pass
-    over_weight: float = LsqSettings.over_weight   # lsq solver: weight of over-paint against under-paint
+    over_weight: float | None = None  # lsq solver: weight of over-paint against under-paint; None: the mode's
+                                      # own (OVER_WEIGHTS), set when the settings are made
     time_weight: float = LsqSettings.time_weight   # lsq solver: price of a second of paint time (mm^2 of
                                                    # squared intensity error); higher is faster and coarser
     lsq_iterations: int = LsqSettings.iterations_per_layer  # lsq solver: free iterations per layer (at least
@@ -90,6 +91,19 @@ class PlanSettings:
     gap_accel_mm_s2: float = 5000.0 # flow: the acceleration across a spray-off gap inside a line, mm/s^2 (the
                                     # job sets it to the cell's full x/y one); the gap's speed is vmax_mm_s
 
+    def __post_init__(self) -> None:
+        if self.over_weight is None:
+            object.__setattr__(self, "over_weight", OVER_WEIGHTS.get(self.modulate, LsqSettings.over_weight))
+
+
+# Each mode's default over-paint weight, where it sits on its own front. Speed mode within the acceleration
+# over-paints wherever the machine cannot slow down or speed up in time (cameraman 800 mm: 20.5 % of the pixels
+# over by more than a grey level at 80, 18.4 % at 160, 8.3 % at 1000 with RMSE 0.0489 -> 0.0580); flow mode
+# changes the dose without changing speed, so a lighter weight buys RMSE with over-paint still below speed
+# mode's. At 20, flow mode's plan is better than speed mode's default in RMSE, SSIM and over-paint on the
+# sample and three photographs, at 0.94-1.05 x its paint time (docs/benchmarks.md, "Flow mode at its own
+# over-paint weight"); at 80 it over-paints least (1.1-4.9 %) at 1.14-1.24 x speed mode's paint time.
+OVER_WEIGHTS = {"speed": LsqSettings.over_weight, "flow": 20.0}
 
 # Flow mode's speed changes, by how stiff the cell's dynamics are (its acceleration over its jerk, the time a
 # change of acceleration takes). Measured on the paper case and three photographs (docs/benchmarks.md, "Flow
