@@ -411,10 +411,11 @@ def test_a_gap_inside_a_line_is_crossed_at_the_machines_speed(monkeypatch):
 
 def test_flow_mode_at_its_default_weight_paints_a_better_wall_than_speed_mode_in_about_its_time(tmp_path):
     """Issue 16's bar, on a 200 mm crop of the sample at the paper's strokes: flow mode's default plan (over-paint
-    weight 20, plotted against speed mode's 80 in docs/benchmarks.md) is no worse than speed mode's default in
-    RMSE, SSIM or over-painted pixels, in at most 1.15 x its paint time (measured: RMSE 0.0724 against 0.0833,
-    SSIM 0.743 against 0.724, over-paint 10.1 % against 15.4 %, paint time 1.127 x)."""
-    assert PlanSettings(modulate="flow").over_weight == 20.0 and PlanSettings().over_weight == 80.0
+    weight 30, against speed mode's 80; docs/benchmarks.md, "The free solve before the ramps") is no worse than
+    speed mode's default in RMSE, SSIM or over-painted pixels, in at most 1.15 x its paint time (measured: RMSE
+    0.0757 against 0.0839, SSIM 0.741 against 0.728, over-paint 8.1 % against 9.0 %, paint time 1.133 x; at
+    weight 20 it over-painted 10.2 %)."""
+    assert PlanSettings(modulate="flow").over_weight == 30.0 and PlanSettings().over_weight == 80.0
     assert PlanSettings(modulate="flow", over_weight=80.0).over_weight == 80.0   # a given weight stays
     pic = tmp_path / "crop.png"
     cv2.imwrite(str(pic), cv2.imread("samples/cameraman.png", cv2.IMREAD_GRAYSCALE)[100:400, 250:550])

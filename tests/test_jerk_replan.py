@@ -19,9 +19,10 @@ def _report(capsys, tmp_path, name: str, *args: str) -> dict:
 
 
 def test_a_plan_the_arm_misses_is_planned_again_within_its_jerk(capsys, tmp_path):
-    # the UR10 with 2 loop iterations: measured 0.0061 from the plan within the acceleration alone, 0.0044
-    # with the jerk too, and the executed wall RMSE 0.0978 -> 0.0970 against the picture
-    r = _report(capsys, tmp_path, "ur", "--cell", "samples/cells/ur10.toml", "--loop-iterations", "2")
+    # the UR10 with 1 loop iteration: measured 0.0071 from the plan within the acceleration alone, 0.0045
+    # with the jerk too, and the executed wall RMSE 0.0972 -> 0.0973 against the picture (with 2 iterations
+    # the motion keeps within 0.0038 of the plan since the free solve runs twice its iterations)
+    r = _report(capsys, tmp_path, "ur", "--cell", "samples/cells/ur10.toml", "--loop-iterations", "1")
     j = r["jerk_replan"]
     first, second = j["acceleration_only"], j["with_jerk"]
     assert first["rmse_vs_plan"] > 0.005 and second["rmse_vs_plan"] < 0.8 * first["rmse_vs_plan"]
@@ -35,9 +36,9 @@ def test_a_plan_the_arm_misses_is_planned_again_within_its_jerk(capsys, tmp_path
 
 
 def test_no_second_plan_when_the_user_chose_the_jerk_or_the_motion_keeps_to_the_plan(capsys, tmp_path):
-    chosen = _report(capsys, tmp_path, "chosen", "--cell", "samples/cells/ur10.toml", "--loop-iterations", "2",
+    chosen = _report(capsys, tmp_path, "chosen", "--cell", "samples/cells/ur10.toml", "--loop-iterations", "1",
                      "--ramp-jerk-mm-s3", "0")
     assert "jerk_replan" not in chosen and chosen["ramp_jerk_mm_s3"] is None
     assert chosen["execution"]["rmse_vs_plan"] > 0.005          # the same plan as the first one above
-    gantry = _report(capsys, tmp_path, "gantry")                  # the default gantry: 0.0044 from the plan
+    gantry = _report(capsys, tmp_path, "gantry")                  # the default gantry: 0.0028 from the plan
     assert gantry["execution"]["rmse_vs_plan"] < 0.005 and "jerk_replan" not in gantry

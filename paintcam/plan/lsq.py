@@ -63,6 +63,8 @@ class LsqSettings:
                                      # its iterations
     ramp_rounds: int = 2             # with an acceleration: floored re-solves at the speeds it lets the
                                      # machine reach (solve_lsq)
+    ramp_free_factor: float = 2.0    # with an acceleration: the free solve's iterations times this (the ramp
+                                     # rounds switch points off by its dwells; solve_lsq)
 
 
 @dataclass
@@ -400,7 +402,13 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     those whose free solve wanted less than ``switch_off`` of that floor (the machine passes them with the
     valve closed, at the same speed), applies the valve rule again (a gap crossed at those speeds) and
     re-solves, warm-started. (Switching off at 0.9 of the floor, where off beats the over-paint on its own,
-    took the UR10's plan of the sample from RMSE 0.064 to 0.187: neighbours go off together.)
+    took the UR10's plan of the sample from RMSE 0.064 to 0.187: neighbours go off together.) Since the
+    rounds switch points off by the free solve's dwells, the free solve then runs ``ramp_free_factor`` times
+    its iterations. At 150 (the default 50 a layer) it was far from converged where it decides: on five
+    photographs at 800 mm, 300 cut the final objective 22-54 %, the over-painted pixels from 13-21 % to
+    6-11 % and the paint time 2-10 %, at RMSE -8 % to +3.5 %, for 15-60 % more compute (docs/benchmarks.md,
+    "The free solve before the ramps"); more floored iterations did not help (150 instead of 75: objective
+    +1 %).
     ``ramp_jerk_px_s3`` (finite): the ramps are the motion's, with that jerk and knots every
     ``ramp_window_px[k]`` along layer k's lines (:func:`ramped`).
     """
@@ -413,11 +421,13 @@ def solve_lsq(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nda
     record.coarse_factors = factors
     free_iterations = max(s.max_iterations, s.iterations_per_layer * len(strokes))
     floored_iterations = max(1, free_iterations // 2)
+    rounds = s.ramp_rounds if math.isfinite(ramp_accel_px_s2) and path_offsets is not None else 0
+    if rounds:
+        free_iterations = max(1, round(free_iterations * s.ramp_free_factor))
     start = floor
     if warm is not None and len(warm) == len(floor):
         start = np.maximum(np.asarray(warm, dtype=np.float64), 0.0)
         free_iterations = max(1, round(free_iterations * s.warm_fraction))
-    rounds = s.ramp_rounds if math.isfinite(ramp_accel_px_s2) and path_offsets is not None else 0
     total = free_iterations + floored_iterations * (1 + rounds)
     done = [0]
 
@@ -697,7 +707,9 @@ def solve_flow(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nd
     its ends' speeds), the rate fraction there (0: spray off; else within ``[min_rate, 1]``), the point's
     speed (px/s, its stretch's level), and the record.
 
-    1. The free solve of :func:`solve_lsq` (dwells at full flow, ``t >= 0``) says what each point wants.
+    1. The free solve of :func:`solve_lsq` (dwells at full flow, ``t >= 0``) says what each point wants;
+       within a finite ``accel_px_s2``, at ``ramp_free_factor`` times its iterations, as there (on a 200 mm
+       crop of the sample at weight 20: paint time 2 % lower, the same RMSE and over-paint).
     2. :func:`speed_levels` gives every path stretches of constant speed (``piece`` of a stroke diameter
        long at least) at which full flow lays what the points want; a point's time is ``tau = ds / v``.
     3. The deposit dwell ``e = tau q`` is solved within ``0 <= e <= tau`` (full flow at that speed); a
@@ -731,6 +743,8 @@ def solve_flow(target: np.ndarray, uvs: Sequence[np.ndarray], ds: Sequence[np.nd
     free_iterations = max(s.max_iterations, s.iterations_per_layer * len(strokes))
     half = max(1, free_iterations // 2)
     quarter = max(1, free_iterations // 4)
+    if math.isfinite(accel_px_s2):
+        free_iterations = max(1, round(free_iterations * s.ramp_free_factor))
     total = free_iterations + 2 * half + rounds * quarter
     done = [0]
 

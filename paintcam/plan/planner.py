@@ -97,13 +97,14 @@ class PlanSettings:
 
 
 # Each mode's default over-paint weight, where it sits on its own front. Speed mode within the acceleration
-# over-paints wherever the machine cannot slow down or speed up in time (cameraman 800 mm: 20.5 % of the pixels
-# over by more than a grey level at 80, 18.4 % at 160, 8.3 % at 1000 with RMSE 0.0489 -> 0.0580); flow mode
-# changes the dose without changing speed, so a lighter weight buys RMSE with over-paint still below speed
-# mode's. At 20, flow mode's plan is better than speed mode's default in RMSE, SSIM and over-paint on the
-# sample and three photographs, at 0.94-1.05 x its paint time (docs/benchmarks.md, "Flow mode at its own
-# over-paint weight"); at 80 it over-paints least (1.1-4.9 %) at 1.14-1.24 x speed mode's paint time.
-OVER_WEIGHTS = {"speed": LsqSettings.over_weight, "flow": 20.0}
+# over-paints wherever the machine cannot slow down or speed up in time (cameraman 800 mm: 9.0 % of the pixels
+# over by more than a grey level at 80, against 2.9 % before the ramps); flow mode changes the dose without
+# changing speed, so a lighter weight buys RMSE with over-paint still at or below speed mode's. At 30, flow
+# mode's plan is better than speed mode's default in RMSE, SSIM and over-paint on the sample, a 200 mm crop
+# of it, moon and rocket, at 1.04-1.13 x its paint time; on coins and astronaut (fine detail) it over-paints
+# more, and matches speed mode's over-paint at 40 and 60 (docs/benchmarks.md, "The free solve before the
+# ramps"). At 20 it over-paints more than speed mode on three of six pictures.
+OVER_WEIGHTS = {"speed": LsqSettings.over_weight, "flow": 30.0}
 
 # Flow mode's speed changes, by how stiff the cell's dynamics are (its acceleration over its jerk, the time a
 # change of acceleration takes). Measured on the paper case and three photographs (docs/benchmarks.md, "Flow
